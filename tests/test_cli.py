@@ -70,3 +70,15 @@ def test_fault_schedule_parsing():
     for bad in ("x:leakage=1", "3:leak=2", "3:clear=1", "nocolon"):
         with pytest.raises(Exception):
             parse_fault(bad)
+
+
+def test_every_service_package_is_runnable():
+    """Each service under eha.services can be started with `eha run NAME`."""
+    import pkgutil
+
+    import eha.services
+
+    packages = {m.name.replace("_", "-") for m in pkgutil.iter_modules(eha.services.__path__) if m.ispkg}
+    assert packages <= set(available_services())
+    result = runner.invoke(app, ["run", "no-such-service"])
+    assert "tuner" in result.output

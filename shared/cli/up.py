@@ -24,14 +24,17 @@ from eha.messages import ControlStatus
 from eha.processes import stop_processes
 from eha.zenoh_config import hub_settings, to_zenoh_config
 
-#: Service name -> module with ``main(argv) -> int``, in start order.
+#: Service name -> module with ``main(argv) -> int``; `eha run` takes any of them.
 SERVICE_MODULES = {
     "simulator": "eha.services.simulator.service",
     "denoiser": "eha.services.denoiser.service",
     "fault-detector": "eha.services.fault_detector.service",
     "controller": "eha.services.controller.service",
     "recorder": "eha.services.recorder.service",
+    "tuner": "eha.services.tuner.service",
 }
+#: What `eha up` starts by default, in start order (the tuner is started on demand).
+UP_SERVICES = ("simulator", "denoiser", "fault-detector", "controller", "recorder")
 
 
 def _exists(module: str) -> bool:
@@ -42,6 +45,7 @@ def _exists(module: str) -> bool:
 
 
 def available_services() -> list[str]:
+    """Services that `eha run` can start (their module is installed)."""
     return [name for name, mod in SERVICE_MODULES.items() if _exists(mod)]
 
 
@@ -191,7 +195,7 @@ def up(
     fault: list[str] = typer.Option(None, help="scheduled fault (default 30:leakage=7): T:leakage=LPM | "
                                                "T:bulk-modulus=PA | T:load=KG | T:clear"),
     healthy: bool = typer.Option(False, "--healthy", help="no default fault"),
-    services: str = typer.Option("", help="comma-separated services to start (default: all available)"),
+    services: str = typer.Option("", help="comma-separated services to start (default: simulator, denoiser, fault-detector, controller, recorder)"),
     live: bool = typer.Option(True, help="show a live status line"),
     log_dir: Path = typer.Option(None, help="where service logs go (default: a temporary directory)"),
     start_timeout: float = typer.Option(180.0, help="seconds to wait for services to come up"),
@@ -209,7 +213,8 @@ def up(
         fault = ["30:leakage=7"]
     schedule = sorted(parse_fault(f) for f in fault or [])
     fault_at = next((when for when, verb, _ in schedule if verb == "fault"), None)
-    names = [s.strip() for s in services.split(",") if s.strip()] or available_services()
+    names = [s.strip() for s in services.split(",") if s.strip()] or [
+        n for n in UP_SERVICES if n in available_services()]
     unknown = [n for n in names if n not in available_services()]
     if unknown:
         fail(f"unknown services {unknown}; available: {available_services()}", code=2)
