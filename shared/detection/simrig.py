@@ -105,3 +105,24 @@ def calibrate_simulated(signal="p_b", seeds=(0, 1, 2), duration=300.0, loads=LOA
     else:
         note = "healthy only, C_DoF = 1"
     return calibrate(healthy, 1e-3, source=f"{src}; {note}", **kw), note
+
+
+def flow_record(result):
+    """The signals of a closed-loop run that the flow balance needs (applied command, measured signals)."""
+    return dict(u=result.u, sol_y=result.sol_y, sol_z=result.sol_z, x=result.x_meas,
+                p_a=result.p_a_meas, p_b=result.p_b_meas)
+
+
+def calibrate_flow_simulated(seeds=(0, 1, 2), duration=300.0, loads=LOADS, sensors=None, created=None, **kw):
+    """Flow-balance calibration from healthy simulator runs (the packaged default).
+
+    The plate data are those of the simulated rig (:class:`~eha.plant.PlantParams`);
+    ``kw`` goes to :func:`~eha.detection.flow_balance.calibrate_flow_balance`.
+    """
+    from .flow_balance import FlowBalanceSettings, calibrate_flow_balance
+
+    settings = FlowBalanceSettings.from_plant(PlantParams())
+    records = [flow_record(simulate(load, seed, duration, sensors=sensors)) for load in loads for seed in seeds]
+    src = (f"simulated rig, healthy repeated dig-and-dump under PID, loads {list(loads)} kg, seeds {list(seeds)}, "
+           f"{duration:g} s each")
+    return calibrate_flow_balance(records, 1e-3, settings, source=src, created=created, **kw)

@@ -1,0 +1,499 @@
+"""Volumetric flow balance of the closed chamber: a model-based leakage estimate.
+
+The fractal and wavelet indicators of thesis chapter 4 look for a change of
+*roughness*.  On the identified model an internal leak is a smooth orifice
+flow and changes the roughness by less than the healthy spread
+(``docs/fault_detection.md``).  What a leak certainly changes is the volume
+balance: the pump must deliver the flow that crosses the piston.  This module
+estimates that cross-port flow from signals every rig has (motor command,
+solenoid states, rod position, both chamber pressures) and the plate data of
+the pump and cylinder, in the spirit of the parity-equation and
+parameter-estimation methods for hydraulic actuators [1]_, [2]_.
+
+Model (continuity of the chamber whose port is closed, eqs 9-10, 14 of the
+thesis; ``docs/model.md``)::
+
+    A closed (solenoid z off):  Q_p - A_a v - Q_x = (V_a / beta) dp_a/dt
+    B closed (solenoid y off):  Q_p - A_b v - Q_x = -(V_b / beta) dp_b/dt
+    Q_p = V_d omega,  tau_m domega/dt = K_m u - omega,  Q_x = K_l ssqrt(p_a - p_b)
+
+Over a block of ``T`` seconds the balance is integrated exactly: the pumped
+volume from the motor lag driven by the command (zero-order hold), the swept
+volume from the position difference, the compressed volume from the pressure
+difference at the block ends.  With ``y = (V_pumped - A dx) / T`` each valid
+block gives one equation ``y = K_l s + c / beta`` with ``s`` the block mean of
+``ssqrt(p_a - p_b)`` and ``c = V_a dp_a / T`` (A closed) or ``-V_b dp_b / T``
+(B closed).  A least-squares fit over the blocks of the last ``window_s``
+seconds estimates the leak coefficient ``K_l`` and the effective bulk modulus
+``beta`` together, so a bulk-modulus change is not mistaken for a leak.  The
+leak is reported as the flow it would pass at ``dp_ref`` (3 MPa: the unit of
+the simulator's ``leakage_lpm`` fault), in L/min.
+
+A block is used only where the equation holds: the solenoid of the open port
+has not changed for ``settle_s`` (the valve lag), the closed chamber is above
+the charge pressure by ``p_margin`` (its make-up check valve is shut) and
+below the relief pressure by ``p_margin``, and the motor-lag state has
+converged since the last restart (``warmup_s``).
+
+References
+----------
+.. [1] R. Isermann, *Fault-Diagnosis Systems*, Springer, 2006, ch. 10
+   (parity equations) and ch. 9 (parameter estimation).
+.. [2] L. An and N. Sepehri, "Hydraulic actuator leakage fault detection
+   using extended Kalman filter", *Int. J. Fluid Power* 6(1), 41-51, 2005.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from datetime import datetime, timezone
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, model_validator
+from scipy.signal import lfilter
+
+__all__ = [
+    "FlowBalanceSettings",
+    "FlowBalanceModel",
+    "FlowBlocks",
+    "FlowEstimate",
+    "FlowBalance",
+    "FlowDecision",
+    "FlowDecisionResult",
+    "flow_blocks",
+    "flow_estimates",
+    "calibrate_flow_balance",
+    "THESIS_DOF_TABLE",
+    "default_model",
+]
+
+M3S_TO_LPM = 6.0e4
+
+#: Leak flow at 3 MPa (L/min) -> DoF: the DoF values the thesis's detector
+#: latched at 1.5 / 3.2 / 7 L/min (section 5.4.3), so the arbiter sees the same
+#: inputs as in the thesis.  Beyond the last point the last slope continues,
+#: up to 1.
+THESIS_DOF_TABLE = ((0.0, 0.0), (1.5, 0.07), (3.2, 0.15), (7.0, 0.8))
+
+
+class FlowBalanceSettings(BaseModel):
+    """Plate data of the rig and the block / window settings of the estimate.
+
+    Defaults are Table 2.2 and the identified values of ``docs/model.md``;
+    :meth:`from_plant` copies them from a :class:`~eha.plant.PlantParams`.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    V_d: PositiveFloat = Field(8e-6, description="pump displacement, m^3/rev")
+    K_m: PositiveFloat = Field(5.8, description="motor gain, rev/(s V)")
+    tau_m: PositiveFloat = Field(1.0 / 3.0, description="motor time constant, s")
+    A_a: PositiveFloat = Field(3167e-6, description="cap-side area, m^2")
+    A_b: PositiveFloat = Field(0.75 * 3167e-6, description="rod-side area, m^2")
+    V_oa: PositiveFloat = Field(1.29e-3, description="cap-side volume at x = 0, m^3")
+    V_ob: PositiveFloat = Field(1.094e-3, description="rod-side volume at x = 0, m^3")
+    beta_nominal: PositiveFloat = Field(689e6, description="healthy effective bulk modulus, Pa")
+    p_charge: PositiveFloat = Field(0.5516e6, description="charge pressure, Pa")
+    p_relief: PositiveFloat = Field(6.7e6, description="relief pressure, Pa")
+    dp_smooth: PositiveFloat = Field(2e4, description="smoothing of ssqrt near 0 (eq 14), Pa")
+    dp_ref: PositiveFloat = Field(3e6, description="pressure drop at which the leak is stated, Pa")
+    block_s: PositiveFloat = Field(0.5, description="block length, s")
+    window_s: PositiveFloat = Field(10.0, description="blocks of the last window_s enter the fit, s")
+    min_rows: PositiveInt = Field(6, description="valid equations needed for an estimate")
+    settle_s: float = Field(0.15, ge=0, description="valve settling after a solenoid change, s")
+    warmup_s: float = Field(2.0, ge=0, description="motor-lag convergence after a restart, s")
+    p_margin: float = Field(0.1e6, ge=0, description="distance of the closed chamber from charge/relief, Pa")
+    beta_prior: float = Field(
+        0.05, ge=0,
+        description="weight of the nominal bulk modulus in the fit, as a share of the pressure excitation")
+
+    @classmethod
+    def from_plant(cls, params, **overrides) -> FlowBalanceSettings:
+        """Settings with the plate data of a :class:`~eha.plant.PlantParams`."""
+        plate = dict(V_d=params.V_d, K_m=params.K_m, tau_m=params.tau_m, A_a=params.A_a, A_b=params.A_b,
+                     V_oa=params.V_oa, V_ob=params.V_ob, beta_nominal=params.beta_e,
+                     p_charge=params.p_charge, p_relief=params.p_relief, dp_smooth=params.dp_smooth)
+        return cls(**{**plate, **overrides})
+
+    def block_samples(self, dt: float) -> int:
+        return max(1, int(round(self.block_s / dt)))
+
+    def window_blocks(self) -> int:
+        return max(1, int(round(self.window_s / self.block_s)))
+
+
+class FlowBalanceModel(BaseModel):
+    """Calibrated flow-balance detector: settings, healthy bands and the DoF map (versioned JSON)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    schema_version: int = 1
+    method: str = Field("flow_balance", pattern="^flow_balance$")
+    created: str = ""
+    source: str = ""
+    settings: FlowBalanceSettings = FlowBalanceSettings()
+    threshold_lpm: PositiveFloat = Field(0.5, description="leak estimate above which a leak is detected")
+    beta_band: tuple[PositiveFloat, PositiveFloat] = Field(
+        (0.75 * 689e6, 1.25 * 689e6), description="healthy range of the bulk-modulus estimate, Pa")
+    dof_table: tuple[tuple[float, float], ...] = Field(
+        THESIS_DOF_TABLE, description="(leak L/min at dp_ref, DoF) points, increasing")
+    beta_max_rel_se: PositiveFloat = Field(0.1, description="bulk-modulus estimates with a larger relative SE are ignored")
+    beta_points: PositiveInt = Field(12, description="the bulk modulus is the median of this many recent estimates")
+
+    @model_validator(mode="after")
+    def _check(self):
+        x = np.array([p[0] for p in self.dof_table])
+        y = np.array([p[1] for p in self.dof_table])
+        if x.size < 2 or np.any(np.diff(x) <= 0) or np.any(np.diff(y) < 0) or y.min() < 0 or y.max() > 1:
+            raise ValueError("dof_table needs >= 2 points, increasing in flow, non-decreasing DoF in [0, 1]")
+        if not self.beta_band[0] < self.beta_band[1]:
+            raise ValueError("beta_band must be (low, high) with low < high")
+        return self
+
+    def dof(self, leak_lpm):
+        """DoF of a leak estimate: the table, linear between points, last slope beyond, in [0, 1]."""
+        x = np.array([p[0] for p in self.dof_table])
+        y = np.array([p[1] for p in self.dof_table])
+        q = np.asarray(leak_lpm, dtype=np.float64)
+        slope = (y[-1] - y[-2]) / (x[-1] - x[-2])
+        d = np.where(q > x[-1], y[-1] + slope * (q - x[-1]), np.interp(q, x, y))
+        return np.clip(np.nan_to_num(d, nan=0.0), 0.0, 1.0)
+
+
+
+@dataclass(frozen=True)
+class FlowDecisionResult:
+    """One decision (per block): the DoF of eq. 62's input and what it rests on."""
+
+    t: float
+    dof: float
+    detected: bool
+    fault_type: str
+    confidence: float
+    leak_lpm: float
+    beta: float
+    ready: bool
+
+
+class FlowDecision:
+    """Leak / bulk-modulus decision over the stream of :class:`FlowEstimate`.
+
+    A leak is detected when the leak estimate exceeds ``threshold_lpm``; its
+    DoF is the model's table.  Otherwise, a bulk-modulus change is reported
+    when the median of the last ``beta_points`` well-excited bulk-modulus
+    estimates leaves ``beta_band`` (its DoF is 0: the arbiter's faulty
+    controller is for leakage).  The same object serves the batch form
+    (:meth:`run`) and the stream (:meth:`update`).
+    """
+
+    def __init__(self, model: FlowBalanceModel) -> None:
+        self.model = model
+        self.reset()
+
+    def reset(self) -> None:
+        self._betas = deque(maxlen=self.model.beta_points)
+
+    def update(self, est: FlowEstimate) -> FlowDecisionResult:
+        m = self.model
+        if est.ready and np.isfinite(est.beta) and est.beta_rel_se <= m.beta_max_rel_se:
+            self._betas.append(est.beta)
+        beta = float(np.median(self._betas)) if len(self._betas) >= max(1, m.beta_points // 2) else np.nan
+        if not est.ready:
+            return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False)
+        if est.leak_lpm > m.threshold_lpm:
+            conf = float(min(1.0, 1.0 - m.threshold_lpm / est.leak_lpm))
+            return FlowDecisionResult(est.t, float(m.dof(est.leak_lpm)), True, "internal_leakage", conf,
+                                      est.leak_lpm, beta, True)
+        lo, hi = m.beta_band
+        if np.isfinite(beta) and not lo <= beta <= hi:
+            ratio = beta / hi if beta > hi else lo / beta
+            return FlowDecisionResult(est.t, 0.0, True, "bulk_modulus", float(min(1.0, 1.0 - 1.0 / ratio)),
+                                      est.leak_lpm, beta, True)
+        return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, True)
+
+    def run(self, estimates) -> list[FlowDecisionResult]:
+        """Decisions of a sequence of estimates, from a fresh state."""
+        self.reset()
+        return [self.update(e) for e in estimates]
+
+
+@dataclass(frozen=True)
+class FlowBlocks:
+    """Per-block equations: ``t`` (end sample time), ``y`` [m^3/s], ``s`` [Pa^0.5], ``c`` [m^3 Pa/s],
+    and which chamber equation is valid (``a_ok``, ``b_ok``).  Row ``j`` of ``y``/``c`` has two
+    columns: the A-closed and the B-closed equation."""
+
+    t: np.ndarray
+    y: np.ndarray
+    s: np.ndarray
+    c: np.ndarray
+    a_ok: np.ndarray
+    b_ok: np.ndarray
+
+
+@dataclass(frozen=True)
+class FlowEstimate:
+    """Window fit after a block: leak at ``dp_ref`` (L/min), ``K_l`` (m^3/(s Pa^0.5)), bulk modulus (Pa)
+    and its relative standard error, valid equations in the window, ``ready`` (window full)."""
+
+    t: float
+    leak_lpm: float
+    k_l: float
+    beta: float
+    beta_rel_se: float
+    rows: int
+    ready: bool
+
+
+def _ssqrt(dp, dp_s):
+    return dp / np.sqrt(np.sqrt(dp * dp + dp_s * dp_s))
+
+
+def _motor_volume_terms(u, dt, st: FlowBalanceSettings, omega0=0.0):
+    """Per-sample pumped volume / V_d and the lag state, exact for a zero-order-held ``u``."""
+    a = np.exp(-dt / st.tau_m)
+    w_ss = st.K_m * np.asarray(u, dtype=np.float64)
+    zi = np.array([a * omega0])
+    # omega_k (before sample k's input): omega_{k+1} = a omega_k + (1 - a) K_m u_k
+    after, _ = lfilter([1.0 - a], [1.0, -a], w_ss, zi=zi)
+    omega = np.concatenate(([omega0], after[:-1])) if w_ss.size else w_ss
+    return dt * w_ss + (omega - w_ss) * st.tau_m * (1.0 - a), (after[-1] if w_ss.size else omega0)
+
+
+def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z, since_start):
+    """The two equations of the block of samples ``i0 .. i0 + n`` (arrays indexed from 0)."""
+    i1 = i0 + n
+    T = n * dt
+    v_pumped = st.V_d * vol[i0:i1].sum()
+    dx = x[i1] - x[i0]
+    xm = 0.5 * (x[i0] + x[i1])
+    s = _ssqrt(p_a[i0:i1] - p_b[i0:i1], st.dp_smooth).mean()
+    settle = st.settle_s - 1e-12
+    a_ok = (not sol_z[i0:i1].any()) and since_z * dt >= settle
+    b_ok = (not sol_y[i0:i1].any()) and since_y * dt >= settle
+    warm = since_start * dt >= st.warmup_s - 1e-12
+    lo, hi = st.p_charge + st.p_margin, st.p_relief - st.p_margin
+    a_ok = a_ok and warm and lo <= p_a[i0:i1 + 1].min() and p_a[i0:i1 + 1].max() <= hi
+    b_ok = b_ok and warm and lo <= p_b[i0:i1 + 1].min() and p_b[i0:i1 + 1].max() <= hi
+    y = ((v_pumped - st.A_a * dx) / T, (v_pumped - st.A_b * dx) / T)
+    c = ((st.V_oa + st.A_a * xm) * (p_a[i1] - p_a[i0]) / T, -(st.V_ob - st.A_b * xm) * (p_b[i1] - p_b[i0]) / T)
+    return y, s, c, a_ok, b_ok
+
+
+def _fit(y, s, c, ok, st: FlowBalanceSettings):
+    """Least squares of ``y = K s + g c`` over the valid equations, ``g = 1/beta`` pulled to nominal.
+
+    Returns ``(K, beta, rows, beta_rel_se)``: ``beta_rel_se`` is the standard
+    error of ``g`` relative to ``g`` (inf when the window has no pressure
+    excitation), so that a bulk-modulus decision can ignore poorly excited windows.
+    """
+    yv, sv, cv = y[ok], np.broadcast_to(s[:, None], ok.shape)[ok], c[ok]
+    rows = int(yv.size)
+    if rows < st.min_rows:
+        return np.nan, np.nan, rows, np.inf
+    g0 = 1.0 / st.beta_nominal
+    lam = st.beta_prior * (cv @ cv) + 1e-300
+    m = np.array([[sv @ sv, sv @ cv], [sv @ cv, cv @ cv + lam]])
+    rhs = np.array([sv @ yv, cv @ yv + lam * g0])
+    det = m[0, 0] * m[1, 1] - m[0, 1] ** 2
+    if not np.isfinite(m).all() or det <= 1e-12 * (m[0, 0] * m[1, 1] + 1e-300):
+        return np.nan, np.nan, rows, np.inf
+    k, g = np.linalg.solve(m, rhs)
+    resid = yv - k * sv - g * cv
+    sigma2 = (resid @ resid) / max(rows - 2, 1)
+    rel_se = float(np.sqrt(sigma2 * m[0, 0] / det) / abs(g)) if g != 0 else np.inf
+    return float(k), (float(1.0 / g) if g > 0 else np.inf), rows, rel_se
+
+
+def _estimate(t, fit, full, st):
+    k, beta, rows, rel_se = fit
+    ready = bool(full and rows >= st.min_rows and np.isfinite(k))
+    leak = float(k * np.sqrt(np.sqrt(st.dp_ref ** 2 + st.dp_smooth ** 2)) * M3S_TO_LPM) if np.isfinite(k) else np.nan
+    return FlowEstimate(t=float(t), leak_lpm=leak, k_l=k, beta=beta, beta_rel_se=rel_se, rows=rows, ready=ready)
+
+
+def flow_blocks(u, sol_y, sol_z, x, p_a, p_b, dt, settings=FlowBalanceSettings(), t0=0.0) -> FlowBlocks:
+    """The block equations of a whole record (batch form of :class:`FlowBalance`).
+
+    Parameters
+    ----------
+    u : array_like
+        Motor command applied from each sample to the next, V.
+    sol_y, sol_z : array_like of bool
+        Solenoid states applied with ``u``.
+    x, p_a, p_b : array_like
+        Rod position (m) and chamber pressures (Pa) at each sample.
+    dt : float
+        Sample period, s.
+    settings : FlowBalanceSettings
+    t0 : float
+        Time of the first sample, s.
+    """
+    st = settings
+    u, x, p_a, p_b = (np.asarray(v, dtype=np.float64) for v in (u, x, p_a, p_b))
+    sol_y, sol_z = np.asarray(sol_y, dtype=bool), np.asarray(sol_z, dtype=bool)
+    n = st.block_samples(dt)
+    nb = (u.size - 1) // n
+    vol, _ = _motor_volume_terms(u, dt, st)
+    # samples since the last change of each solenoid, at each block start
+    idx = np.arange(u.size)
+    last_y = np.maximum.accumulate(np.where(np.r_[True, sol_y[1:] != sol_y[:-1]], idx, 0))
+    last_z = np.maximum.accumulate(np.where(np.r_[True, sol_z[1:] != sol_z[:-1]], idx, 0))
+    ys, ss, cs, ao, bo, ts = [], [], [], [], [], []
+    for j in range(nb):
+        i0 = j * n
+        since_y = i0 - last_y[i0] if last_y[i0] > 0 else i0 + 10 ** 9
+        since_z = i0 - last_z[i0] if last_z[i0] > 0 else i0 + 10 ** 9
+        y, s, c, a_ok, b_ok = _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z, i0)
+        ys.append(y), ss.append(s), cs.append(c), ao.append(a_ok), bo.append(b_ok), ts.append(t0 + (i0 + n) * dt)
+    as2 = lambda v: np.asarray(v, dtype=np.float64).reshape(-1, 2)  # noqa: E731
+    return FlowBlocks(t=np.asarray(ts), y=as2(ys), s=np.asarray(ss, dtype=np.float64), c=as2(cs),
+                      a_ok=np.asarray(ao, dtype=bool), b_ok=np.asarray(bo, dtype=bool))
+
+
+def flow_estimates(blocks: FlowBlocks, settings=FlowBalanceSettings()) -> list[FlowEstimate]:
+    """The window fit after every block (what :class:`FlowBalance` returns, in order)."""
+    st = settings
+    w = st.window_blocks()
+    ok = np.stack([blocks.a_ok, blocks.b_ok], axis=1) if blocks.t.size else np.zeros((0, 2), bool)
+    out = []
+    for j in range(blocks.t.size):
+        lo = max(0, j + 1 - w)
+        fit = _fit(blocks.y[lo:j + 1], blocks.s[lo:j + 1], blocks.c[lo:j + 1], ok[lo:j + 1], st)
+        out.append(_estimate(blocks.t[j], fit, j + 1 >= w, st))
+    return out
+
+
+class FlowBalance:
+    """Streaming flow-balance estimate, one :class:`FlowEstimate` per completed block.
+
+    ``push(t0, dt, u, sol_y, sol_z, x, p_a, p_b)`` takes any number of samples
+    (time of the first one and the period passed in) and returns the
+    estimates of the blocks completed by them: identical to
+    :func:`flow_estimates` of :func:`flow_blocks` over the same record.
+    :meth:`reset` restarts after a sequence gap (the motor-lag state and the
+    window are unknown after a hole).
+    """
+
+    _KEYS = ("vol", "x", "p_a", "p_b", "y", "z", "chg_y", "chg_z")
+
+    def __init__(self, settings: FlowBalanceSettings = FlowBalanceSettings()) -> None:
+        self.settings = settings
+        self._dt = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (sequence gap, new source)."""
+        self._omega = 0.0
+        self._buf = {k: [] for k in self._KEYS}
+        self._t_first = None  # time of the first sample since the restart
+        self._index = 0  # samples since the restart at the buffer start
+        self._count = 0  # samples since the restart
+        self._level = {"y": None, "z": None}
+        self._changed = {"y": 0, "z": 0}  # index of the last change (0: none, as the batch form)
+        self._rows = deque(maxlen=self.settings.window_blocks())
+        self._blocks = 0
+
+    def push(self, t0, dt, u, sol_y, sol_z, x, p_a, p_b) -> list[FlowEstimate]:
+        st = self.settings
+        if self._dt is not None and abs(dt - self._dt) > 1e-12:
+            self.reset()
+        self._dt = dt
+        if self._t_first is None:
+            self._t_first = float(t0)
+        u = np.atleast_1d(np.asarray(u, dtype=np.float64))
+        vol, self._omega = _motor_volume_terms(u, dt, st, self._omega)
+        b = self._buf
+        b["vol"].extend(vol.tolist())
+        for key, v in (("x", x), ("p_a", p_a), ("p_b", p_b)):
+            b[key].extend(np.atleast_1d(np.asarray(v, dtype=np.float64)).tolist())
+        ys = np.atleast_1d(np.asarray(sol_y, dtype=bool)).tolist()
+        zs = np.atleast_1d(np.asarray(sol_z, dtype=bool)).tolist()
+        for i, (ly, lz) in enumerate(zip(ys, zs)):
+            k = self._count + i
+            for key, level in (("y", ly), ("z", lz)):
+                if self._level[key] is not None and level != self._level[key]:
+                    self._changed[key] = k
+                self._level[key] = level
+                b[key].append(level)
+                b["chg_" + key].append(self._changed[key])
+        self._count += len(ys)
+        n = st.block_samples(dt)
+        out = []
+        while len(b["x"]) >= n + 1:
+            a = {k: np.asarray(v[:n + 1]) for k, v in b.items()}
+            i0 = self._index
+            since_y = i0 - a["chg_y"][0] if a["chg_y"][0] > 0 else i0 + 10 ** 9
+            since_z = i0 - a["chg_z"][0] if a["chg_z"][0] > 0 else i0 + 10 ** 9
+            row = _block_rows(a["vol"], a["x"], a["p_a"], a["p_b"], a["y"], a["z"], 0, n, dt, st,
+                              since_y, since_z, i0)
+            self._rows.append(row)
+            self._blocks += 1
+            for v in b.values():
+                del v[:n]
+            self._index += n
+            rows = list(self._rows)
+            fit = _fit(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+                       np.array([r[2] for r in rows]), np.array([(r[3], r[4]) for r in rows]), st)
+            out.append(_estimate(self._t_first + self._index * dt, fit, self._blocks >= st.window_blocks(), st))
+        return out
+
+
+def calibrate_flow_balance(records, dt, settings=FlowBalanceSettings(), quantile=0.999, margin=0.25,
+                           beta_margin=0.1, floor_lpm=0.2, beta_points=40, dof_table=THESIS_DOF_TABLE,
+                           source="", created=None) -> FlowBalanceModel:
+    """Healthy bands of the leak and bulk-modulus estimates from healthy records.
+
+    Parameters
+    ----------
+    records : iterable of dict
+        Healthy records with keys ``u, sol_y, sol_z, x, p_a, p_b`` (arrays, SI units).
+    dt : float
+        Sample period, s.
+    settings : FlowBalanceSettings
+        The rig's plate data and block settings.
+    quantile, margin : float
+        ``threshold_lpm = max(floor_lpm, (1 + margin) * quantile(|leak|))`` over
+        the ready estimates.
+    beta_margin : float
+        The bulk-modulus band is the ``1 - quantile`` and ``quantile`` quantiles
+        of the tracked (median) estimate, widened by ``beta_margin`` on each side.
+    beta_points : int
+        Estimates in the tracked median (:class:`FlowDecision`).
+    floor_lpm : float
+        Smallest threshold, L/min (a noise-free simulation would otherwise give
+        a threshold of ~0).
+    created : str, optional
+        Creation time (the library does not read the clock).
+    """
+    leaks, betas = [], []
+    probe = FlowDecision(FlowBalanceModel(settings=settings, beta_points=beta_points))
+    for r in records:
+        est = flow_estimates(flow_blocks(r["u"], r["sol_y"], r["sol_z"], r["x"], r["p_a"], r["p_b"], dt,
+                                         settings), settings)
+        leaks += [e.leak_lpm for e in est if e.ready]
+        betas += [d.beta for d in probe.run(est) if d.ready and np.isfinite(d.beta)]
+    if not leaks or not betas:
+        raise ValueError("no ready estimate in the healthy records (too short, or no valid blocks)")
+    leaks, betas = np.abs(np.asarray(leaks)), np.asarray(betas)
+    thr = max(floor_lpm, (1.0 + margin) * float(np.quantile(leaks, quantile)))
+    lo, hi = np.quantile(betas, [1.0 - quantile, quantile])
+    band = (float(lo / (1.0 + beta_margin)), float(hi * (1.0 + beta_margin)))
+    note = (f"healthy: {len(leaks)} estimates, |leak| q{quantile:g} = {np.quantile(leaks, quantile):.3f} L/min, "
+            f"bulk modulus (median of {probe.model.beta_points}) q = {lo / 1e6:.0f}-{hi / 1e6:.0f} MPa")
+    return FlowBalanceModel(settings=settings, threshold_lpm=thr, beta_band=band, dof_table=dof_table,
+                            beta_points=beta_points,
+                            source=f"{source}; {note}" if source else note,
+                            created=created or datetime.fromtimestamp(0, timezone.utc).isoformat())
+
+
+#: Packaged calibration of the simulated rig (``tools/calibration/make_flow_calibration.py``).
+DEFAULT_MODEL_RESOURCE = "data/sim_rig_flow_balance.json"
+
+
+def default_model() -> FlowBalanceModel:
+    """The packaged flow-balance calibration of the simulated rig."""
+    from importlib.resources import files
+
+    return FlowBalanceModel.model_validate_json(files("eha.detection").joinpath(DEFAULT_MODEL_RESOURCE).read_text())
