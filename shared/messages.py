@@ -151,6 +151,8 @@ class FaultStatus(Sample):
     window_t0: Finite
     window_t1: Finite
     dormant: bool = False
+    method: Literal["fractal", "flow_balance"] = Field(
+        default="fractal", description="detector that produced the status: fractal/wavelet DoF or flow balance")
 
 
 class PlantTruth(Sample):
