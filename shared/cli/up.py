@@ -32,6 +32,7 @@ SERVICE_MODULES = {
     "controller": "eha.services.controller.service",
     "recorder": "eha.services.recorder.service",
     "tuner": "eha.services.tuner.service",
+    "io-bridge": "eha.services.io_bridge.service",
 }
 #: What `eha up` starts by default, in start order (the tuner is started on demand).
 UP_SERVICES = ("simulator", "denoiser", "fault-detector", "controller", "recorder")

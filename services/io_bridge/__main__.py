@@ -1,0 +1,3 @@
+from eha.services.io_bridge.service import main
+
+raise SystemExit(main())

@@ -1,0 +1,250 @@
+"""I/O bridge service: the real actuator side (Raspberry Pi) behind the same keys as the simulator.
+
+Every sample period it reads both pressures and the encoder through
+:mod:`eha.hardware`, publishes a :class:`~eha.messages.SensorSample` on
+``sensor/raw`` (the simulator's fields and units: codes converted by the same
+functions), and at the next deadline applies the newest
+:class:`~eha.messages.ActuatorCommand` that passed the
+:class:`~eha.safety.CommandGuard` (the command answering sample k acts over
+the period after k, as in the simulator's real-time mode). It publishes
+:class:`~eha.messages.ActuatorState` every ``state_every`` samples and answers
+``actuator/cmd/arm`` and ``actuator/cmd/disarm``.
+
+Safety: the guard starts disarmed (motor 0 V, solenoids off) and trips,
+latched until re-armed, when no valid command came for ``guard.timeout_s``.
+Any hardware error (ADC timeout, clipped or open-wire reading, I2C failure,
+GPIO failure) trips it as well, with the error as the reason; the failed
+sample is not published (its ``seq`` is skipped, so consumers see the gap)
+and arming is refused until a reading succeeds again. On exit, SIGTERM or
+SIGINT, the outputs go to the safe state before the devices are released.
+
+Time ``t`` is monotonic seconds since the service started.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from eha.hardware import SAFE_OUTPUTS, HardwareError, Outputs, make_hardware
+from eha.hardware.encoder import EncoderSettings
+from eha.hardware.interface import (
+    AdcSettings,
+    FakeSettings,
+    HardwareSettings,
+    PwmSettings,
+    SolenoidSettings,
+)
+from eha.hardware.motor import MotorStage
+from eha.hardware.scaling import TransducerChain
+from eha.messages import ActuatorCommand, ActuatorState, Request, SensorSample
+from eha.safety import CommandGuard, GuardSettings
+from eha.service import Service, service_main
+from eha.settings import ServiceSettings
+from eha.stats import LatencyStats
+
+log = logging.getLogger(__name__)
+
+
+class IoBridgeSettings(ServiceSettings):
+    hardware: Literal["fake", "pi"] = Field(
+        default="fake", description="pi: the rig (smbus2 + lgpio); fake: register-level fakes (laptop, tests)"
+    )
+    rate_hz: float = Field(default=100.0, gt=0, le=3300, description="sample rate [Hz] (thesis main program: 100)")
+    budget_fraction: float = Field(
+        default=0.8, gt=0, le=1.0, description="share of the period the worst-case ADC bus time may take"
+    )
+    gpio_chip: int = Field(default=0, ge=0, description="/dev/gpiochip<n>")
+    adc: AdcSettings = Field(default_factory=AdcSettings)
+    transducer: TransducerChain = Field(default_factory=TransducerChain)
+    encoder: EncoderSettings = Field(default_factory=EncoderSettings)
+    solenoids: SolenoidSettings = Field(default_factory=SolenoidSettings)
+    pwm: PwmSettings = Field(default_factory=PwmSettings)
+    motor: MotorStage = Field(default_factory=MotorStage)
+    fake: FakeSettings = Field(default_factory=FakeSettings)
+    guard: GuardSettings = Field(default_factory=GuardSettings)
+    state_every: int = Field(default=1, ge=1, description="publish actuator/state every n samples")
+    overrun_slack_s: float = Field(default=0.05, gt=0, description="restart the schedule after a stall this long")
+
+    def hardware_settings(self) -> HardwareSettings:
+        return HardwareSettings(
+            backend=self.hardware, gpio_chip=self.gpio_chip, adc=self.adc, transducer=self.transducer,
+            encoder=self.encoder, solenoids=self.solenoids, pwm=self.pwm, motor=self.motor, fake=self.fake,
+        )
+
+    @model_validator(mode="after")
+    def _feasible(self) -> IoBridgeSettings:
+        self.hardware_settings().check_rate(self.rate_hz, self.budget_fraction)
+        return self
+
+
+class IoBridgeService(Service):
+    """Raspberry Pi I/O bridge: pressure ADC, encoder, solenoids and motor PWM of the rig."""
+
+    name = "io-bridge"
+
+    def __init__(self, settings: IoBridgeSettings, session) -> None:
+        super().__init__(settings, session)
+        self.cfg = settings
+        self.dt = 1.0 / settings.rate_hz
+        self.hw = make_hardware(settings.hardware_settings())
+        self.guard = CommandGuard(settings.guard)
+        self._lock = threading.Lock()
+        self._t0 = time.perf_counter()
+        self._seq = 0
+        self._t = 0.0
+        self._arm_seq = -1
+        self._last_reply_to = -1
+        self._published_at = 0.0
+        self._hw_fault = ""
+        self.latency = LatencyStats()
+        self.read_time = LatencyStats()
+
+    def now(self) -> float:
+        return time.perf_counter() - self._t0
+
+    # -- setup and commands ------------------------------------------------------
+    def setup(self) -> None:
+        try:
+            self.hw.configure()
+            self.hw.activate()
+        except HardwareError as exc:
+            log.error("%s: hardware does not start: %s", self.instance, exc)
+            raise SystemExit(1) from exc
+        self.subscribe(self.keys.actuator_command, ActuatorCommand, self._on_command)
+        self.command("actuator", "arm", self._cmd_arm)
+        self.command("actuator", "disarm", self._cmd_disarm)
+
+    def _on_command(self, cmd: ActuatorCommand) -> None:
+        received = time.perf_counter()
+        with self._lock:
+            if cmd.reply_to is not None and cmd.reply_to == self._seq and self._published_at > 0.0:
+                self.latency.add(received - self._published_at)
+            if cmd.reply_to is not None and cmd.reply_to < self._seq and self.guard.armed:
+                self.count("late_commands")  # its sample's period is over: the previous command was held
+            if cmd.reply_to is not None and cmd.reply_to > self._seq:
+                self.decoder.reject(self.keys.actuator_command, f"reply_to {cmd.reply_to} is in the future")
+                return
+            if self.guard.accept(self.now(), cmd.u, cmd.sol_y, cmd.sol_z):
+                if cmd.reply_to is not None:
+                    self._last_reply_to = max(self._last_reply_to, cmd.reply_to)
+            else:
+                self.count("commands_rejected")
+
+    def _cmd_arm(self, req: Request):
+        with self._lock:
+            if self._hw_fault:
+                return self.ack(False, f"hardware fault: {self._hw_fault}")
+            self.guard.arm(self.now())
+            self._arm_seq = self._seq
+            return self.ack(True, f"armed at t={self._t:.3f} s", t=self._t, seq=self._seq)
+
+    def _cmd_disarm(self, req: Request):
+        with self._lock:
+            self.guard.disarm(str(req.args.get("reason", "disarmed by request")))
+            return self.ack(True, "disarmed")
+
+    def status(self):
+        st = super().status()
+        counters = dict(st.counters)
+        with self._lock:
+            counters.update(self.latency.summary_us())
+            counters.update({"read" + k[len("latency"):]: v for k, v in self.read_time.summary_us().items()})
+        counters["encoder_errors"] = self.hw.decoder.errors
+        return st.model_copy(update={"counters": counters})
+
+    # -- the loop ------------------------------------------------------------------
+    def _fault(self, where: str, exc: Exception) -> None:
+        """A hardware error: trip (latched), remember why, force the safe outputs."""
+        reason = f"hardware ({where}): {type(exc).__name__}: {exc}"
+        self.count(f"hardware_errors:{type(exc).__name__}")
+        with self._lock:
+            if reason != self._hw_fault:
+                log.error("%s: %s", self.instance, reason)
+            self._hw_fault = reason
+            self.guard.trip(reason)
+        try:
+            self.hw.write(SAFE_OUTPUTS)
+        except HardwareError:
+            self.count("safe_write_failed")
+
+    def _read(self) -> None:
+        started = time.perf_counter()
+        t = started - self._t0
+        try:
+            r = self.hw.read(t)
+        except HardwareError as exc:
+            self._fault("read", exc)
+            return
+        self.read_time.add(time.perf_counter() - started)
+        with self._lock:
+            self._hw_fault = ""
+            self._t = t
+            sample = SensorSample(
+                source=self.instance, seq=self._seq, t=t, p_a=r.p_a, p_b=r.p_b, x=r.x,
+                adc_a=r.code_a, adc_b=r.code_b, encoder=r.count, dt=self.dt,
+            )
+            self._published_at = time.perf_counter()
+        self.publish(self.keys.sensor_raw, sample)
+        self.count("samples")
+
+    def _apply(self) -> None:
+        with self._lock:
+            k = self._seq
+            if self.guard.armed and not self.guard.tripped and k > self._arm_seq:
+                self.count("armed_steps")
+                if self._last_reply_to < k:
+                    self.count("steps_without_command")
+            out = self.guard.output(self.now())
+            self._seq += 1
+        try:
+            applied = self.hw.write(Outputs(out.u, out.sol_y, out.sol_z))
+        except HardwareError as exc:
+            self._fault("write", exc)
+            applied = SAFE_OUTPUTS
+        with self._lock:
+            guard_counts = dict(self.guard.counters)
+            tripped, reason = self.guard.tripped, self.guard.reason or self._hw_fault
+            armed = self.guard.armed
+        with self._events_lock:
+            for name, n in guard_counts.items():
+                self.events[f"guard_{name}"] = n
+        if k % self.cfg.state_every == 0:
+            self.publish(self.keys.actuator_state, ActuatorState(
+                source=self.instance, seq=k, t=self.now(), u=applied.u, sol_y=applied.sol_y,
+                sol_z=applied.sol_z, armed=armed, tripped=tripped, reason=reason,
+            ))
+
+    def run(self) -> None:
+        self._t0 = time.perf_counter()
+        next_deadline = self._t0
+        while not self.stop_event.is_set():
+            self._read()
+            # Absolute deadlines: sleep jitter does not accumulate; after a stall longer
+            # than the slack the schedule restarts instead of racing to catch up.
+            next_deadline += self.dt
+            delay = next_deadline - time.perf_counter()
+            if delay > 0:
+                self.stop_event.wait(delay)
+            elif delay < -self.cfg.overrun_slack_s:
+                self.count("overruns")
+                next_deadline = time.perf_counter()
+            self._apply()
+
+    def safe_state(self) -> None:
+        with self._lock:
+            self.guard.disarm("service stopping")
+        try:
+            self.hw.deactivate()
+        except HardwareError as exc:
+            log.error("%s: safe state on exit failed: %s", self.instance, exc)
+        finally:
+            self.hw.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return service_main(IoBridgeService, IoBridgeSettings, argv)
