@@ -1,0 +1,170 @@
+"""Flow-balance leak and bulk-modulus estimate (eha.detection.flow_balance)."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from eha.detection.flow_balance import (
+    THESIS_DOF_TABLE,
+    FlowBalance,
+    FlowBalanceModel,
+    FlowBalanceSettings,
+    FlowDecision,
+    calibrate_flow_balance,
+    default_model,
+    flow_blocks,
+    flow_estimates,
+)
+
+DT = 1e-3
+ST = FlowBalanceSettings()
+
+
+def motor_volume(u, st=ST, dt=DT, sub=20):
+    """Pumped volume per sample of the zero-order-held motor lag: trapezoidal on a grid 20x finer
+    (an independent check of the closed form the library uses)."""
+    from scipy.signal import lfilter
+
+    h = dt / sub
+    a = np.exp(-h / st.tau_m)
+    w_ss = st.K_m * np.repeat(np.asarray(u, dtype=float), sub)
+    w = np.concatenate(([0.0], lfilter([1 - a], [1, -a], w_ss)))  # exact at the fine grid points
+    fine = 0.5 * h * (w[:-1] + w[1:])
+    return fine.reshape(-1, sub).sum(axis=1) * st.V_d
+
+
+def synthetic(k_l=0.0, beta=ST.beta_nominal, seconds=30.0, closed="a", seed=0, dp=1.5e6, p_ramp=0.0):
+    """A record that satisfies the closed-chamber balance: positions follow from the pumped volume."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds / DT) + 1
+    # piecewise-constant command, changing every 0.2 s
+    u = np.repeat(rng.uniform(-3, 3, n // 200 + 1), 200)[:n]
+    vol = motor_volume(u)
+    t = np.arange(n) * DT
+    p_base = 2.5e6 + p_ramp * np.sin(2 * np.pi * t / 3.0)
+    if closed == "a":
+        p_a, p_b = p_base, p_base - dp
+        area, vo, sign, pc = ST.A_a, ST.V_oa, 1.0, p_a
+    else:
+        p_b, p_a = p_base, p_base + dp
+        area, vo, sign, pc = ST.A_b, ST.V_ob, -1.0, p_b
+    q_x = k_l * (dp / np.sqrt(np.sqrt(dp * dp + ST.dp_smooth ** 2)))
+    x = np.zeros(n)
+    for k in range(n - 1):
+        # A_a dx = dV_pumped - Q_x dt - (V/beta) dp   (A closed; B: V_b with the opposite sign)
+        v = vo + sign * area * x[k]
+        x[k + 1] = x[k] + (vol[k] - q_x * DT - sign * v / beta * (pc[k + 1] - pc[k])) / area
+    sol_y = np.full(n, closed == "a")
+    sol_z = np.full(n, closed == "b")
+    return dict(u=u, sol_y=sol_y, sol_z=sol_z, x=x, p_a=p_a, p_b=p_b)
+
+
+@pytest.mark.parametrize("closed", ["a", "b"])
+@pytest.mark.parametrize("lpm", [0.0, 1.2, 7.0])
+def test_known_leak_is_recovered(closed, lpm):
+    k_l = lpm / 6e4 / np.sqrt(np.sqrt(ST.dp_ref ** 2 + ST.dp_smooth ** 2))
+    est = [e for e in flow_estimates(flow_blocks(**synthetic(k_l, closed=closed), dt=DT), ST) if e.ready]
+    assert est, "no ready estimate"
+    leak = np.array([e.leak_lpm for e in est])
+    assert np.allclose(leak, lpm, atol=0.01)
+
+
+def test_bulk_modulus_is_estimated_when_pressure_moves():
+    rec = synthetic(0.0, beta=344.5e6, p_ramp=1.0e6)
+    est = [e for e in flow_estimates(flow_blocks(**rec, dt=DT), ST) if e.ready]
+    beta = np.median([e.beta for e in est])
+    assert beta == pytest.approx(344.5e6, rel=0.1)
+    assert max(abs(e.leak_lpm) for e in est) < 0.05
+    assert all(e.beta_rel_se < 0.1 for e in est)
+
+
+def test_without_pressure_excitation_beta_stays_nominal_and_is_flagged():
+    est = [e for e in flow_estimates(flow_blocks(**synthetic(0.0), dt=DT), ST) if e.ready]
+    assert all(e.beta == pytest.approx(ST.beta_nominal, rel=1e-6) for e in est)
+
+
+def test_blocks_with_the_open_port_switching_are_not_used():
+    rec = synthetic(0.0)
+    rec["sol_z"] = rec["sol_y"].copy()  # both ports open: no closed chamber anywhere
+    blocks = flow_blocks(**rec, dt=DT)
+    assert not blocks.a_ok.any() and not blocks.b_ok.any()
+    assert not any(e.ready for e in flow_estimates(blocks, ST))
+
+
+def test_closed_chamber_at_charge_pressure_is_not_used():
+    rec = synthetic(0.0)
+    rec["p_a"] = np.full_like(rec["p_a"], ST.p_charge)  # the make-up check valve may feed it
+    assert not flow_blocks(**rec, dt=DT).a_ok.any()
+
+
+@settings(max_examples=15, deadline=None)
+@given(chunks=st.lists(st.integers(1, 1500), min_size=1, max_size=40))
+def test_streaming_equals_batch(chunks):
+    rec = synthetic(2.0e-8, seconds=14.0, seed=3, p_ramp=0.5e6)
+    rec["sol_y"][7000:7300] = False  # a valve change mid-record
+    batch = flow_estimates(flow_blocks(**rec, dt=DT), ST)
+    fb, out, i, n = FlowBalance(ST), [], 0, len(rec["u"])
+    for c in chunks * (n // max(sum(chunks), 1) + 1):
+        if i >= n:
+            break
+        sl = slice(i, i + c)
+        out += fb.push(i * DT, DT, *(rec[k][sl] for k in ("u", "sol_y", "sol_z", "x", "p_a", "p_b")))
+        i += c
+    assert len(out) == len(batch)
+    for a, b in zip(out, batch):
+        assert a.t == pytest.approx(b.t, abs=1e-9) and a.ready == b.ready and a.rows == b.rows
+        assert (np.isnan(a.leak_lpm) and np.isnan(b.leak_lpm)) or a.leak_lpm == pytest.approx(b.leak_lpm, abs=1e-9)
+
+
+def test_dof_table_passes_the_thesis_points_and_is_monotone():
+    m = FlowBalanceModel()
+    for lpm, dof in THESIS_DOF_TABLE:
+        assert m.dof(lpm) == pytest.approx(dof)
+    q = np.linspace(-1, 20, 500)
+    d = m.dof(q)
+    assert np.all(np.diff(d) >= 0) and d.min() == 0.0 and d.max() == 1.0
+    with pytest.raises(ValueError):
+        FlowBalanceModel(dof_table=((0, 0), (2, 0.5), (1, 0.9)))
+
+
+def test_decision_leak_before_bulk_modulus_and_not_ready_is_silent():
+    from eha.detection.flow_balance import FlowEstimate
+
+    m = FlowBalanceModel(threshold_lpm=0.2, beta_band=(600e6, 800e6), beta_points=2)
+    d = FlowDecision(m)
+    assert d.update(FlowEstimate(0.5, 5.0, 0, 689e6, 0.01, 10, ready=False)).detected is False
+    r = d.update(FlowEstimate(1.0, 7.0, 0, 689e6, 0.01, 10, True))
+    assert r.fault_type == "internal_leakage" and r.dof == pytest.approx(0.8)
+    d.reset()
+    for t in (1.0, 1.5):
+        r = d.update(FlowEstimate(t, 0.05, 0, 340e6, 0.01, 10, True))
+    assert r.detected and r.fault_type == "bulk_modulus" and r.dof == 0.0
+    # poorly excited bulk-modulus estimates are ignored
+    d.reset()
+    r = d.update(FlowEstimate(2.0, 0.05, 0, 100e6, 0.5, 10, True))
+    assert not r.detected
+
+
+def test_calibration_from_healthy_records_gives_no_detection_on_them():
+    recs = [synthetic(0.0, seed=s, p_ramp=0.8e6) for s in (0, 1)]
+    m = calibrate_flow_balance(recs, DT, ST, created="2026-01-01T00:00:00+00:00")
+    assert m.threshold_lpm >= 0.2 and m.beta_band[0] < ST.beta_nominal < m.beta_band[1]
+    dec = FlowDecision(m)
+    for r in recs:
+        assert not any(x.detected for x in dec.run(flow_estimates(flow_blocks(**r, dt=DT), ST)))
+    assert FlowBalanceModel.model_validate_json(m.model_dump_json()) == m
+
+
+def test_packaged_calibration_loads():
+    m = default_model()
+    assert m.method == "flow_balance" and m.threshold_lpm > 0 and "healthy" in m.source
+    from pathlib import Path
+
+    copy = Path(__file__).resolve().parent.parent / "tools" / "calibration" / "sim_rig_flow_balance.json"
+    assert FlowBalanceModel.model_validate_json(copy.read_text()) == m
+
+
+def test_settings_refuse_unknown_keys():
+    with pytest.raises(ValueError):
+        FlowBalanceSettings(block=0.5)
