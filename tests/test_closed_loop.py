@@ -79,3 +79,16 @@ def test_kernel_plant_equals_per_step_plant():
     for k in range(r.t.size):
         assert plant.position == r.x[k] and plant.p_b == r.p_b[k]
         plant.step(r.t[k], 1e-3, r.u[k], bool(r.sol_y[k]), bool(r.sol_z[k]))
+
+
+@pytest.mark.parametrize("kind", ["pid", "fopid"])
+def test_light_load_retraction_does_not_reach_relief(kind):
+    # Seed 8 at 0 kg: the measured load pressure stays inside +-Omega until the
+    # first retraction; with the valve left de-energised the rod side was
+    # compressed to the relief pressure (6.72 MPa) on that stroke.  With one
+    # path open the excess flow of the retraction leaves through the
+    # flow-control orifice (about 2 MPa on the rod side if it is side a).
+    ctrl = None if kind == "pid" else FOPID(preset("healthy"), 1000.0)
+    r = run_closed_loop(dig_and_dump(), PlantParams(m_load=0.0), controller=ctrl, seed=8)
+    assert np.all(r.sol_y != r.sol_z)
+    assert max(r.p_a.max(), r.p_b.max()) < 0.5 * PlantParams().p_relief

@@ -177,3 +177,9 @@ def test_service_loop_reproduces_the_fast_kernel(kind):
         u[k] = out.u
         assert (out.sol_y, out.sol_z) == (r.sol_y[k], r.sol_z[k])
     np.testing.assert_allclose(u, r.u, rtol=0, atol=1e-12)
+
+
+def test_service_loop_energises_a_solenoid_from_the_first_sample():
+    loop = VelocityLoop(LoopSettings(controller="ftc"), 1000.0)
+    out = loop.step(0.0, 1e-3, 0.0, 0.55e6, 0.75e6)  # p_L = -0.0125 MPa, inside +-Omega
+    assert (out.sol_y, out.sol_z) == (False, True)

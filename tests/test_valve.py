@@ -8,15 +8,24 @@ from eha.control.valve import SolenoidLogic, load_pressure, valve_update
 
 
 @given(p=st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=200), omega=st.floats(0.0, 0.5e6))
-def test_never_both_and_switch_only_past_omega(p, omega):
+def test_one_solenoid_on_and_switch_only_past_omega(p, omega):
     y, z = False, False
-    for pl in p:
+    for k, pl in enumerate(p):
         ny, nz = valve_update(pl, y, z, omega)
-        assert not (ny and nz)
-        if (ny, nz) != (y, z):
+        assert ny != nz  # exactly one energised
+        if k == 0:
+            assert ny == (pl >= 0.0)  # first choice by the sign, inside the band too
+        elif (ny, nz) != (y, z):
             assert abs(pl) > omega
             assert ny == (pl > 0)
         y, z = ny, nz
+
+
+@given(pl=st.floats(-0.2e6, 0.2e6), omega=st.floats(0.2e6, 0.5e6))
+def test_de_energised_start_is_left_inside_the_band(pl, omega):
+    # Both off is the disarmed safe state, not an operating one: with it a
+    # retraction traps the area-ratio flow (docs/control.md section 7).
+    assert valve_update(pl, False, False, omega) == (pl >= 0.0, pl < 0.0)
 
 
 def test_zero_hysteresis_follows_sign():

@@ -8,6 +8,17 @@ the two it keeps its latched state (Fig. 2.11).  ``Omega = 0`` switches on the
 sign of ``p_L`` (and keeps the state at exactly ``p_L = 0``).  The two
 solenoids are never energised together.
 
+The logic has two states only (section 2.2: "the directional valve has two
+states"), so from the de-energised start (both solenoids off: the safe state
+of a disarmed actuator, a fresh controller) the first update energises a
+solenoid by the sign of ``p_L`` (y for ``p_L >= 0``) without waiting for
+``+-Omega``; the hysteresis delays *switching* between the two, not the first
+choice.  Why: with both paths closed the single-rod cylinder's area
+difference ``(A_a - A_b) v`` has nowhere to go on a retraction, both chambers
+are compressed together (``p_L`` stays near the small load force, inside
+``+-Omega``, so the latch never switches) and the rod side climbs to the
+relief pressure.  Measured in docs/control.md (section 7).
+
 The latch is passed in and out (no hidden state) so the same function serves
 the services, the compiled closed loop and the tests.
 
@@ -41,14 +52,15 @@ def valve_update(p_l, sol_y, sol_z, omega):
     Returns
     -------
     (bool, bool)
-        New ``(sol_y, sol_z)``; never both True.
+        New ``(sol_y, sol_z)``: exactly one of them True.
     """
     if p_l > omega:
         return True, False
     if p_l < -omega:
         return False, True
-    if sol_y and sol_z:
-        # An invalid latch (both on) is resolved by the sign of p_L.
+    if sol_y == sol_z:
+        # Nothing latched yet (both off) or an invalid latch (both on): the
+        # sign of p_L decides, as the logic without hysteresis would.
         return p_l >= 0.0, p_l < 0.0
     return sol_y, sol_z
 
@@ -64,8 +76,8 @@ class SolenoidLogic:
     Examples
     --------
     >>> v = SolenoidLogic(omega=0.2e6)
-    >>> v.update(0.1e6), v.update(0.3e6), v.update(-0.1e6), v.update(-0.3e6)
-    ((False, False), (True, False), (True, False), (False, True))
+    >>> v.update(-0.1e6), v.update(0.1e6), v.update(0.3e6), v.update(-0.1e6), v.update(-0.3e6)
+    ((False, True), (False, True), (True, False), (True, False), (False, True))
     """
 
     def __init__(self, omega: float = DEFAULT_OMEGA, alpha_ab: float = 0.75,

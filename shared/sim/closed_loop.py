@@ -14,7 +14,8 @@ One numba kernel runs, per loop sample ``k`` (time ``t_k = k dt``):
    input (:func:`eha.control.loop.ftc_step`), each a separate njit step over
    its own state arrays;
 4. the solenoid logic with hysteresis on the *measured* load pressure
-   (:func:`eha.control.valve.valve_update`);
+   (:func:`eha.control.valve.valve_update`; the first sample energises a
+   solenoid by the sign of ``p_L``, the loop never runs with both off);
 5. the valve paths' openings toward the solenoid commands (switching lag,
    :func:`eha.plant.model.valve_opening`) and the plant over ``[t_k, t_k + dt]``
    with the inputs held (RK4 sub-steps, :func:`eha.plant.model.rk4_advance`),
@@ -34,7 +35,10 @@ valve, noise and controller states between calls of
 
 Adding another controller means adding one step kernel and one branch in
 :func:`_loop_kernel` (numba cannot cache kernels that take functions as
-arguments, and caching keeps the compile cost out of every run).
+arguments, and caching keeps the compile cost out of every run).  numba's
+cache of :func:`_loop_kernel` is keyed on the content of this file only: a
+change to a kernel it calls from another module is not seen until this file
+changes or ``__pycache__`` is cleared (the cached loop keeps the old code).
 """
 
 from __future__ import annotations
