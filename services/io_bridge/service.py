@@ -155,6 +155,11 @@ class IoBridgeService(Service):
             counters.update(self.latency.summary_us())
             counters.update({"read" + k[len("latency"):]: v for k, v in self.read_time.summary_us().items()})
         counters["encoder_errors"] = self.hw.decoder.errors
+        if self.hw.active:
+            try:
+                counters.update(self.hw.output_levels())
+            except HardwareError:
+                self.count("status_readback_failed")
         return st.model_copy(update={"counters": counters})
 
     # -- the loop ------------------------------------------------------------------

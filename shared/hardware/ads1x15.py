@@ -278,9 +278,10 @@ class ADS1x15:
         self._lo, self._hi = code_range(model)
         self._clock, self._sleep = clock, sleep
         self.timeout = single_shot_timeout(data_rate, timeout_factor)
-        # Conversion-ready cannot come before the fastest oscillator finishes.
-        self._first_wait = (1.0 - DR_TOLERANCE) / data_rate
-        self._poll_interval = max(conversion_time(data_rate) / 20.0, 20e-6)
+        # Poll from the nominal conversion time on: with a slow oscillator (+10 %) and a
+        # config read taking ~0.1 conversion at 860 SPS / 400 kHz, two polls are typical.
+        self._first_wait = conversion_time(data_rate)
+        self._poll_interval = max(conversion_time(data_rate) / 10.0, 20e-6)
         self.polls = 0  # config reads spent waiting, for the timing budget
 
     # -- register access (big-endian) --

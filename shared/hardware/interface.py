@@ -245,6 +245,7 @@ class Hardware(ABC):
         self.gpio: GPIO | None = None
         self._adcs: dict[int, ADS1x15] = {}
         self.applied = SAFE_OUTPUTS
+        self.duty = settings.motor.zero_duty
         self.active = False
 
     @abstractmethod
@@ -303,7 +304,9 @@ class Hardware(ABC):
         if out.sol_y and out.sol_z:
             raise ValueError("both solenoids energised")
         u = float(self.motor.clamp(out.u))
-        gpio.set_duty(s.pwm.pin, float(self.motor.duty(u)))
+        duty = float(self.motor.duty(u))
+        gpio.set_duty(s.pwm.pin, duty)
+        self.duty = duty
         on = 1 if s.solenoids.active_high else 0
         # De-energise before energising, so that both are never on at once.
         order = [(s.solenoids.pin_y, out.sol_y), (s.solenoids.pin_z, out.sol_z)]
@@ -311,6 +314,12 @@ class Hardware(ABC):
             gpio.write(pin, on if energised else 1 - on)
         self.applied = Outputs(u, out.sol_y, out.sol_z)
         return self.applied
+
+    def output_levels(self) -> dict[str, int]:
+        """Solenoid GPIO levels as read back from the pins, and the PWM duty last set (ppm)."""
+        s = self.settings.solenoids
+        return {"gpio_sol_y": self.gpio.read(s.pin_y), "gpio_sol_z": self.gpio.read(s.pin_z),
+                "pwm_duty_ppm": round(self.duty * 1e6)}
 
     def deactivate(self) -> None:
         """Motor 0 V and solenoids off; the PWM keeps running at the zero-volt duty (stopped, it gives -6.7 V)."""
@@ -393,6 +402,12 @@ class FakeHardware(Hardware):
             pin = int(ch.mux[3])
             bus.set_input(ch.address, pin, lambda _t, scale=scale, index=index: scale.adc_volts(self._p[index]))
         return bus, FakeGPIO()
+
+    def output_levels(self) -> dict[str, int]:
+        """As :meth:`Hardware.output_levels`, with the duty read back from the fake PWM pin."""
+        levels = super().output_levels()
+        levels["pwm_duty_ppm"] = round(self.gpio.duty(self.settings.pwm.pin) * 1e6)
+        return levels
 
     def _plant_inputs(self) -> tuple[float, bool, bool]:
         s, gpio = self.settings, self.gpio
