@@ -64,6 +64,7 @@ __all__ = [
     "flow_blocks",
     "flow_estimates",
     "calibrate_flow_balance",
+    "fit_pump_gain",
     "THESIS_DOF_TABLE",
     "default_model",
 ]
@@ -440,9 +441,34 @@ class FlowBalance:
         return out
 
 
+def fit_pump_gain(records, dt, settings=FlowBalanceSettings()) -> float:
+    """Volumetric gain correction ``eta`` of the pump from healthy records.
+
+    The pumped volume is ``eta V_d K_m`` per volt-second; on a healthy rig the
+    cross flow is 0, so ``eta`` is the least-squares solution of
+    ``eta q_p - A dx/T - c/beta_nominal = 0`` over the valid block equations
+    (``q_p``: the pumped flow with the plate data).  Plate data of K_m and V_d
+    are rarely better than a few per cent, and an error there looks like a
+    leak proportional to the pump flow.
+    """
+    num = den = 0.0
+    g0 = 1.0 / settings.beta_nominal
+    bumped = settings.model_copy(update={"K_m": settings.K_m * 1.01})
+    for r in records:
+        cols = (r["u"], r["sol_y"], r["sol_z"], r["x"], r["p_a"], r["p_b"])
+        b1, b2 = flow_blocks(*cols, dt, settings), flow_blocks(*cols, dt, bumped)
+        ok = np.stack([b1.a_ok, b1.b_ok], axis=1)
+        q_p = (b2.y - b1.y) / 0.01  # y is linear in the pumped volume
+        num += float((q_p[ok] * (b1.y[ok] - g0 * b1.c[ok])).sum())
+        den += float((q_p[ok] ** 2).sum())
+    if den <= 0.0:
+        raise ValueError("no valid block equation in the records")
+    return 1.0 - num / den
+
+
 def calibrate_flow_balance(records, dt, settings=FlowBalanceSettings(), quantile=0.999, margin=0.25,
                            beta_margin=0.1, floor_lpm=0.2, beta_points=40, dof_table=THESIS_DOF_TABLE,
-                           source="", created=None) -> FlowBalanceModel:
+                           pump_gain=True, source="", created=None) -> FlowBalanceModel:
     """Healthy bands of the leak and bulk-modulus estimates from healthy records.
 
     Parameters
@@ -461,12 +487,20 @@ def calibrate_flow_balance(records, dt, settings=FlowBalanceSettings(), quantile
         of the tracked (median) estimate, widened by ``beta_margin`` on each side.
     beta_points : int
         Estimates in the tracked median (:class:`FlowDecision`).
+    pump_gain : bool
+        First correct ``K_m`` by the healthy volumetric gain (:func:`fit_pump_gain`).
     floor_lpm : float
         Smallest threshold, L/min (a noise-free simulation would otherwise give
         a threshold of ~0).
     created : str, optional
         Creation time (the library does not read the clock).
     """
+    records = list(records)
+    eta_note = ""
+    if pump_gain:
+        eta = fit_pump_gain(records, dt, settings)
+        settings = settings.model_copy(update={"K_m": settings.K_m * eta})
+        eta_note = f"pump volumetric gain x{eta:.4f} (K_m {settings.K_m:.4g}); "
     leaks, betas = [], []
     probe = FlowDecision(FlowBalanceModel(settings=settings, beta_points=beta_points))
     for r in records:
@@ -474,14 +508,19 @@ def calibrate_flow_balance(records, dt, settings=FlowBalanceSettings(), quantile
                                          settings), settings)
         leaks += [e.leak_lpm for e in est if e.ready]
         betas += [d.beta for d in probe.run(est) if d.ready and np.isfinite(d.beta)]
-    if not leaks or not betas:
+    if not leaks:
         raise ValueError("no ready estimate in the healthy records (too short, or no valid blocks)")
-    leaks, betas = np.abs(np.asarray(leaks)), np.asarray(betas)
+    leaks = np.abs(np.asarray(leaks))
     thr = max(floor_lpm, (1.0 + margin) * float(np.quantile(leaks, quantile)))
-    lo, hi = np.quantile(betas, [1.0 - quantile, quantile])
-    band = (float(lo / (1.0 + beta_margin)), float(hi * (1.0 + beta_margin)))
-    note = (f"healthy: {len(leaks)} estimates, |leak| q{quantile:g} = {np.quantile(leaks, quantile):.3f} L/min, "
-            f"bulk modulus (median of {probe.model.beta_points}) q = {lo / 1e6:.0f}-{hi / 1e6:.0f} MPa")
+    note = eta_note + f"healthy: {len(leaks)} estimates, |leak| q{quantile:g} = {np.quantile(leaks, quantile):.3f} L/min, "
+    if betas:
+        lo, hi = np.quantile(betas, [1.0 - quantile, quantile])
+        band = (float(lo / (1.0 + beta_margin)), float(hi * (1.0 + beta_margin)))
+        note += f"bulk modulus (median of {beta_points}) q = {lo / 1e6:.0f}-{hi / 1e6:.0f} MPa"
+    else:
+        # No well-excited bulk-modulus estimate: bulk-modulus changes cannot be judged.
+        band = (1.0, 1e15)
+        note += "bulk modulus not identifiable from these records (bulk-modulus decision disabled)"
     return FlowBalanceModel(settings=settings, threshold_lpm=thr, beta_band=band, dof_table=dof_table,
                             beta_points=beta_points,
                             source=f"{source}; {note}" if source else note,
