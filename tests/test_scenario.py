@@ -7,6 +7,7 @@ import pytest
 from pydantic import ValidationError
 
 from eha.detection.dof import DegreeOfFault, MeasureThresholds, thesis_lab_rig
+from eha.detection.flow_balance import default_model as default_flow_model
 from eha.sim.scenario import (
     DEFAULT_CALIBRATION,
     SCENARIOS,
@@ -56,7 +57,7 @@ def test_online_latch_closes_after_ready_plus_hold(tmp_path):
     path = tmp_path / "dof.json"
     path.write_text(_hair_trigger_model().model_dump_json())
     spec = ScenarioSpec(profile="dig-and-dump", loads=(0.0,),
-                        detection=DetectionSpec(model_path=str(path), hold_s=2.0, chunk=512))
+                        detection=DetectionSpec(method="fractal", model_path=str(path), hold_s=2.0, chunk=512))
     res = run_scenario(spec)
     run = res.runs[0]
     assert res.detector_source == "test: hair trigger"
@@ -75,7 +76,7 @@ def test_thesis_preset_does_not_latch_on_the_simulator(tmp_path):
     path = tmp_path / "thesis.json"
     path.write_text(thesis_lab_rig().model_dump_json())
     spec = ScenarioSpec(profile="step-0.05", repeats=2, loads=(0.0,), faults=(FaultSpec(t=0.0, value=7.0),),
-                        detection=DetectionSpec(model_path=str(path)))
+                        detection=DetectionSpec(method="fractal", model_path=str(path)))
     res = run_scenario(spec)
     run = res.runs[0]
     assert res.detector_source == thesis_lab_rig().source
@@ -84,9 +85,24 @@ def test_thesis_preset_does_not_latch_on_the_simulator(tmp_path):
 
 
 def test_default_detector_is_the_packaged_simulated_rig_calibration():
-    model = detector_model(DetectionSpec())
+    assert detector_model(DetectionSpec()) == default_flow_model()
+    model = detector_model(DetectionSpec(method="fractal"))
     packaged = DegreeOfFault.model_validate_json(DEFAULT_CALIBRATION.read_text())
     assert model == packaged
+
+
+def test_live_flow_balance_latch_switches_to_the_faulty_blend():
+    """7 L/min from 10 s: detected within a block or two, latched after the 20 s hold, DoF_set ~0.8."""
+    spec = ScenarioSpec(profile="dig-and-dump", repeats=2, loads=(367.0,), faults=(FaultSpec(t=10.0, value=7.0),))
+    run = run_scenario(spec).runs[0]
+    first = run.dof_t[np.argmax(run.detected)]
+    assert 10.0 < first <= 12.0
+    assert first + 20.0 <= run.latch_t <= first + 20.0 + 2 * 0.512
+    lp = run.loop
+    assert np.all(lp.dof_set[lp.t < run.latch_t] == 0.0)
+    assert 0.7 < lp.dof_set[-1] < 0.9
+    healthy = run_scenario(spec.model_copy(update={"faults": ()})).runs[0]
+    assert np.isnan(healthy.latch_t) and not healthy.detected.any()
 
 
 def test_write_results_round_trip(tmp_path):

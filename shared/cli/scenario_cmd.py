@@ -50,7 +50,8 @@ def run(
     name: str = typer.Argument(..., help="scenario name (see `eha scenario list`) or a spec .json"),
     out: Path = typer.Option(Path("results"), "--out", "-o", help="output directory"),
     live: bool = typer.Option(False, "--live", help="DoF_set from the detector's latch, not the fixed value"),
-    detector: Path | None = typer.Option(None, "--detector", help="DegreeOfFault JSON (default: packaged simulated-rig calibration)"),
+    detector: Path | None = typer.Option(None, "--detector", help="detector calibration JSON of --method (default: packaged simulated-rig calibration)"),
+    method: str | None = typer.Option(None, "--method", help="detector: flow_balance (default) | fractal (thesis eqs 38-41)"),
     seed: int | None = typer.Option(None, "--seed", min=0, help="override the noise seed"),
     repeats: int | None = typer.Option(None, "--repeats", min=1, help="override the profile repetitions"),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="write PNG plots (matplotlib)"),
@@ -65,10 +66,17 @@ def run(
         update["seed"] = seed
     if repeats is not None:
         update["repeats"] = repeats
+    detection: dict = {}
+    if method is not None:
+        if method not in ("flow_balance", "fractal"):
+            raise typer.BadParameter("--method must be flow_balance or fractal")
+        detection.update(method=method, enabled=True)
     if detector is not None:
         if not detector.is_file():
             fail(f"detector model {str(detector)!r} does not exist")
-        update["detection"] = spec.detection.model_copy(update={"model_path": str(detector), "enabled": True})
+        detection.update(model_path=str(detector), enabled=True)
+    if detection:
+        update["detection"] = {**spec.detection.model_dump(), **detection}
     if update:
         spec = ScenarioSpec.model_validate({**spec.model_dump(), **update})
     result = run_scenario(spec)

@@ -7,7 +7,7 @@ the services run, without Zenoh:
   regression velocity, controller, valve) advances in chunks of
   ``detection.chunk`` samples (512 = one fractal hop at 1 kHz);
 * after each chunk the measured signal named by the calibration
-  (``model.signal``: denoised P_B by default, in MPa) is conditioned exactly as
+  (fractal method; ``model.signal``: denoised P_B by default, in MPa) is conditioned exactly as
   the fault-detector service conditions it
   (:class:`eha.detection.signals.SignalConditioner`: the streaming wavelet
   denoiser, or the Savitzky-Golay jerk) and fed to the streaming fault
@@ -24,14 +24,18 @@ A fixed ``dof_set`` (optionally from a time ``dof_set_t``) overrides the
 latch, for controller comparisons independent of the detector's calibration.
 The detector still runs and its trajectory is reported.
 
-Detector calibration: ``detection.model_path`` (a
+Detector (``detection.method``): the flow-balance leak estimate
+(:mod:`eha.detection.flow_balance`, default: fed with the applied command,
+solenoids, measured position and pressures of every chunk) or the thesis's
+fractal DoF.  Calibration: ``detection.model_path`` (a
+:class:`~eha.detection.flow_balance.FlowBalanceModel` or
 :class:`eha.detection.dof.DegreeOfFault` JSON file) or, if none is given, the
-packaged calibration of the simulated rig (``eha/detection/data/
-sim_rig_calibration.json``, the fault-detector service's default); the thesis
-lab-rig preset (:func:`eha.detection.dof.thesis_lab_rig`) only if that file is
-missing.  The packaged calibration states that 7 L/min is not detectable on the
-simulator (healthy-only, C_DoF = 1), so the named fault-tolerant scenarios use
-a fixed ``DoF_set``.
+packaged calibration of the simulated rig for that method; for the fractal
+method the thesis lab-rig preset (:func:`eha.detection.dof.thesis_lab_rig`)
+only if that file is missing.  The packaged fractal calibration states that
+7 L/min is not detectable on the simulator (healthy-only, C_DoF = 1); the
+``ftc-leak-*`` scenarios use a fixed ``DoF_set`` to compare controllers, the
+``ftc-leak-*-live`` ones the latch of the flow-balance detector.
 
 Named scenarios (:data:`SCENARIOS`, :func:`named_scenario`) are the cases of
 docs/control.md; ``eha scenario run NAME`` writes their results.
@@ -56,11 +60,16 @@ from eha.control.gains import FOPIDParams, preset
 from eha.control.pid import PID, PIDGains
 from eha.control.valve import DEFAULT_OMEGA
 from eha.detection.dof import DegreeOfFault, FaultDecision, thesis_lab_rig
+from eha.detection.flow_balance import FlowBalance, FlowBalanceModel, FlowDecision
+from eha.detection.flow_balance import default_model as default_flow_model
 from eha.detection.signals import SignalConditioner
 from eha.plant.params import PlantParams
 from eha.sim.closed_loop import (
     T_PA_MEAS,
     T_PB_MEAS,
+    T_SOL_Y,
+    T_SOL_Z,
+    T_U,
     T_X_MEAS,
     ClosedLoopResult,
     ClosedLoopSim,
@@ -121,7 +130,10 @@ class DetectionSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     enabled: bool = True
-    model_path: str | None = Field(None, description="DegreeOfFault JSON; None: packaged simulated rig")
+    method: Literal["flow_balance", "fractal"] = Field(
+        "flow_balance", description="flow-balance leak estimate, or the thesis's fractal DoF (eqs 38-41)")
+    model_path: str | None = Field(
+        None, description="FlowBalanceModel or DegreeOfFault JSON (by method); None: packaged simulated rig")
     chunk: int = Field(512, ge=16, le=65536, description="samples per loop chunk")
     hold_s: float = Field(20.0, gt=0.0, description="DoF_set latch hold")
 
@@ -171,8 +183,12 @@ DEFAULT_CALIBRATION = files("eha.detection").joinpath("data/sim_rig_calibration.
 _INPUT_COLUMN = {"p_b": T_PB_MEAS, "p_a": T_PA_MEAS, "x": T_X_MEAS}
 
 
-def detector_model(spec: DetectionSpec) -> DegreeOfFault:
+def detector_model(spec: DetectionSpec) -> DegreeOfFault | FlowBalanceModel:
     """The calibration a scenario uses (see the module docstring)."""
+    if spec.method == "flow_balance":
+        if spec.model_path is not None:
+            return FlowBalanceModel.model_validate_json(Path(spec.model_path).read_text(encoding="utf-8"))
+        return default_flow_model()
     if spec.model_path is not None:
         return DegreeOfFault.model_validate_json(Path(spec.model_path).read_text(encoding="utf-8"))
     if DEFAULT_CALIBRATION.is_file():
@@ -266,15 +282,20 @@ def switch_spikes(res: ClosedLoopResult, after_s: float = 0.3) -> np.ndarray:
                      if k + n <= res.v_true.size])
 
 
-def _run_one(spec: ScenarioSpec, load: float, ref: np.ndarray, model: DegreeOfFault | None) -> RunResult:
+def _run_one(spec: ScenarioSpec, load: float, ref: np.ndarray,
+             model: DegreeOfFault | FlowBalanceModel | None) -> RunResult:
     fs = spec.rate_hz
     dt = 1.0 / fs
     sim = ClosedLoopSim(PlantParams(m_load=load), controller=build_controller(spec.controller, fs),
                         rate_hz=fs, seed=spec.seed, faults=[f.event() for f in spec.faults],
                         window=spec.window, omega=spec.omega)
     det = spec.detection
-    decision = FaultDecision(model) if model is not None else None
-    if decision is not None:
+    flow = isinstance(model, FlowBalanceModel)
+    decision = None
+    if flow:
+        balance, decision = FlowBalance(model.settings), FlowDecision(model)
+    elif model is not None:
+        decision = FaultDecision(model)
         cond = SignalConditioner(model.signal, dt)
         col = _INPUT_COLUMN[cond.column]
     latch = DofLatch(det.hold_s)
@@ -292,9 +313,15 @@ def _run_one(spec: ScenarioSpec, load: float, ref: np.ndarray, model: DegreeOfFa
         chunks.append(tr)
         if decision is None:
             continue
-        x = cond.push(tr[:, col])
-        results = decision.step(n_fed * dt, dt, x) if x.size else []
-        n_fed += x.size
+        if flow:
+            # The command of each row is the one applied from that sample on (as the actuator side).
+            results = [decision.update(e) for e in balance.push(
+                k0 * dt, dt, tr[:, T_U], tr[:, T_SOL_Y] > 0.5, tr[:, T_SOL_Z] > 0.5,
+                tr[:, T_X_MEAS], tr[:, T_PA_MEAS], tr[:, T_PB_MEAS])]
+        else:
+            x = cond.push(tr[:, col])
+            results = decision.step(n_fed * dt, dt, x) if x.size else []
+            n_fed += x.size
         for r in results:
             dof_t.append(r.t)
             dof.append(r.dof)
@@ -364,6 +391,9 @@ SCENARIOS: dict[str, tuple[ScenarioSpec, str]] = {
     "ftc-leak-7": (_ftc("ftc-leak-7", 7.0, 0.8), "7 L/min leak at 36 s, DoF_set 0.8 from 72 s (fixed)"),
     "ftc-leak-3.2": (_ftc("ftc-leak-3.2", 3.2, 0.15), "3.2 L/min leak at 36 s, DoF_set 0.15 from 72 s (fixed)"),
     "ftc-leak-1.5": (_ftc("ftc-leak-1.5", 1.5, 0.07), "1.5 L/min leak at 36 s, DoF_set 0.07 from 72 s (fixed)"),
+    **{f"ftc-leak-{v:g}-live": (ScenarioSpec(name=f"ftc-leak-{v:g}-live", repeats=6, faults=(FaultSpec(t=36.0, value=v),)),
+                                f"{v:g} L/min leak at 36 s, DoF_set latched from the flow-balance detector")
+       for v in (7.0, 3.2, 1.5)},
     "hysteresis-0": (ScenarioSpec(name="hysteresis-0", loads=(163.0, 367.0), omega=0.0,
                                   controller=ControllerSpec(kind="fopid"), detection=DetectionSpec(enabled=False)),
                      "healthy FOPID, valve without hysteresis"),
