@@ -24,7 +24,7 @@ def _closed_loop(par, sos_f, sos_d, state, ref, fs, k, tau):
     ys = np.empty(ref.shape[0])
     us = np.empty(ref.shape[0])
     for n in range(ref.shape[0]):
-        u = fopid_step(par, sos_f, sos_d, state, ref[n] - y)
+        u = fopid_step(par, sos_f, sos_d, state, ref[n] - y, ref[n])
         y = a * y + (1.0 - a) * k * u
         ys[n] = y
         us[n] = u
@@ -341,3 +341,54 @@ def test_bumpless_bound_for_random_parameters(old, new, de, seed):
     v_eq = c.band.wb ** (1 - new.lam) * e_last
     predicted = u_last + (new.kp + kd_d0 + new.ki * c.dt * f0 / 2) * de + new.ki * c.dt * v_eq
     assert u_next == pytest.approx(float(np.clip(predicted, -6.4, 6.4)), rel=1e-9, abs=1e-9)
+
+
+def test_derivative_on_measurement_removes_only_the_reference_kick():
+    # From rest, a reference step r with the measurement at 0: c = 1 adds the
+    # derivative's feed-through Kd d0 r to the first output, c = 0 nothing.
+    r = 0.05
+    on_error = FOPID(preset("faulty"), 1000.0)
+    on_meas = FOPID(preset("faulty"), 1000.0, derivative_weight=0.0)
+    kd_d0, _ = on_error.feedthrough
+    u1 = on_error.step(0.0, 1e-3, r, r)
+    u0 = on_meas.step(0.0, 1e-3, r, r)
+    assert kd_d0 * r > 12.0  # the 0.05 m/s kick asks for twice the clamp
+    assert u1 == 6.4
+    assert u0 == pytest.approx(r * (on_meas.params.kp + on_meas.params.ki * 1e-3 * on_meas.feedthrough[1] / 2),
+                               rel=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(0.0, 1.0), st.integers(0, 2**16))
+def test_derivative_weight_does_not_change_the_response_to_the_measurement(c, seed):
+    # With r = 0 the derivative input c r - y is -y = e for every weight.
+    y = 0.01 * np.random.default_rng(seed).standard_normal(300)
+    a = FOPID(preset("faulty"), 1000.0)
+    b = FOPID(preset("faulty"), 1000.0, derivative_weight=c)
+    ua = [a.step(0.0, 1e-3, -v, 0.0) for v in y]
+    ub = [b.step(0.0, 1e-3, -v, 0.0) for v in y]
+    np.testing.assert_array_equal(ua, ub)
+
+
+@pytest.mark.parametrize("de", [0.0, 0.003])
+def test_bumpless_change_with_derivative_on_measurement(de):
+    # The derivative filter restarts at its equilibrium for e_last - r_last,
+    # so the bound of set_params holds for a constant reference.
+    c = FOPID(preset("healthy"), 1000.0, derivative_weight=0.0)
+    rng = np.random.default_rng(5)
+    r = 0.05
+    for v in 0.05 + 0.004 * np.cumsum(rng.standard_normal(2000)) / 40:
+        c.step(0.0, c.dt, r - v, r)
+    e_last, u_last = c.state.e_last, c.state.u_last
+    assert c.state.r_last == r
+    new = preset("faulty")
+    c.set_params(new)
+    u_next = c.step(0.0, c.dt, e_last + de, r)
+    kd_d0, f0 = c.feedthrough
+    predicted = (new.kp + kd_d0 + new.ki * c.dt * f0 / 2) * de + new.ki * c.dt * c.band.wb ** (1 - new.lam) * e_last
+    assert u_next - u_last == pytest.approx(predicted, rel=1e-9, abs=1e-12)
+
+
+def test_derivative_weight_is_validated():
+    with pytest.raises(ValueError, match="derivative_weight"):
+        FOPID(preset("faulty"), 1000.0, derivative_weight=1.5)

@@ -25,7 +25,7 @@ def _ftc_run(dof, errors, tracking):
     h, f, _ = _pair()
     out = []
     for e in errors:
-        out.append(ftc_step(*h.kernel_data, h.state_vector, *f.kernel_data, f.state_vector, e, dof, BP, tracking))
+        out.append(ftc_step(*h.kernel_data, h.state_vector, *f.kernel_data, f.state_vector, e, 0.0, dof, BP, tracking))
     return np.array(out)
 
 
@@ -183,3 +183,17 @@ def test_service_loop_energises_a_solenoid_from_the_first_sample():
     loop = VelocityLoop(LoopSettings(controller="ftc"), 1000.0)
     out = loop.step(0.0, 1e-3, 0.0, 0.55e6, 0.75e6)  # p_L = -0.0125 MPa, inside +-Omega
     assert (out.sol_y, out.sol_z) == (False, True)
+
+
+def test_service_loop_derivative_weight_matches_the_fast_kernel():
+    prof = dig_and_dump()
+    t, ref = prof.sample(RATE)
+    n = 5000
+    pair = FaultTolerantPair(FOPID(preset("healthy"), RATE), FOPID(preset("faulty"), RATE, derivative_weight=0.0))
+    r = run_closed_loop(ref[:n], PlantParams(m_load=163.0), controller=pair, seed=2, dof_set=0.8)
+    loop = VelocityLoop(LoopSettings(controller="ftc", latch_hold_s=1e-3, faulty_derivative_weight=0.0), RATE)
+    loop.set_mode("reference")
+    u = [loop.step(t[k], 1e-3, r.x_meas[k], r.p_a_meas[k], r.p_b_meas[k], command=ref[k], dof=0.8,
+                   detected=True).u for k in range(n)]
+    np.testing.assert_allclose(u, r.u, rtol=0, atol=1e-12)
+    assert r.metrics["saturated_fraction"] == 0.0  # no kick at the 2 s reference edge

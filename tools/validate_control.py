@@ -7,7 +7,7 @@ Pre-generated reference mode at 1 kHz with the sensor noise of section 5.3
     python tools/validate_control.py            # all tables, about 10 s
     python tools/validate_control.py --seed 3
     python tools/validate_control.py --bench     # loop speed per controller kind only
-    python tools/validate_control.py --dom       # derivative-on-measurement prototype only
+    python tools/validate_control.py --dom       # faulty preset: derivative on error vs measurement only
 """
 
 from __future__ import annotations
@@ -161,47 +161,33 @@ def faulty_saturation(seed: int) -> None:
 
 
 def derivative_on_measurement(seed: int) -> None:
-    """Prototype: faulty FOPID with ``Kd O_mu`` on ``-v_est`` instead of the error.
+    """Faulty FOPID: derivative on the error (c = 1) vs on the measurement (c = 0).
 
-    A per-step loop (plant, sensors, regression, valve as in the services): P and
-    I of the FOPID act on the error (a twin with Kd ~ 0), the derivative filter of
-    the full FOPID on ``-v_est``, the sum clamped to 6.4 V.  The twin's
-    anti-windup does not see the derivative term, so this is a measurement of the
-    idea, not a controller to ship.
+    Same kernels, plant, noise and seed; only the setpoint weight of the
+    derivative (``FOPID(derivative_weight=...)``) differs.  Alone, and as the
+    faulty branch of the pair at DoF_set 0.8 (w_F = 1) and 0.15 (w_F = 0.5).
     """
-    from eha.conditioning.regression import StreamingRegression
-    from eha.control.fopid import P_GD
-    from eha.control.lti import cascade_step
-    from eha.control.valve import SolenoidLogic
-    from eha.plant import EHAPlant, SensorConfig, SensorModel
+    from eha.sim.scenario import segment_metrics
 
-    print("### Faulty preset, derivative on the error vs on the measurement (per-step prototype)\n")
-    print("| derivative on | RMSE | max abs u | saturated fraction |")
-    print("|---|---|---|---|")
-    f = preset("faulty")
-    t, ref = dig_and_dump().sample(1000.0)
-    for on in ("error", "measurement"):
-        params = PlantParams(m_load=367.0)
-        plant = EHAPlant(params)
-        plant.set_leakage_lpm(7.0, 3e6)
-        sensors = SensorModel(SensorConfig(), seed=seed)
-        reg = StreamingRegression(100, 1e-3)
-        valve = SolenoidLogic(0.2e6, params.alpha_ab)
-        pi = FOPID(f if on == "error" else f.model_copy(update={"kd": 1e-12}), 1000.0)
-        par, _sf, sos_d = FOPID(f, 1000.0).kernel_data
-        s_d = np.zeros(sos_d.shape[0])
-        u, v = np.empty(t.size), np.empty(t.size)
-        for k in range(t.size):
-            pa, pb, x = sensors.to_physical(*sensors.sample(t[k], plant.p_a, plant.p_b, plant.position))
-            v[k] = reg.update(x)
-            u[k] = pi.step(t[k], 1e-3, ref[k] - v[k])
-            if on == "measurement":
-                d = par[P_GD] * cascade_step(sos_d, s_d, -v[k])
-                u[k] = float(np.clip(u[k] + f.kd * d, -6.4, 6.4))
-            y, z = valve.update_pressures(pa, pb)
-            plant.step(t[k], 1e-3, u[k], y, z)
-        print(f"| {on} | {np.sqrt(np.mean((ref - v) ** 2)):.4f} | {np.max(np.abs(u)):.2f} | "
-              f"{np.mean(np.abs(u) >= 6.4 - 1e-9):.4f} |")
+    print("### Faulty preset: derivative on the error (c = 1) vs on the measurement (c = 0), four pulses 0.05 m/s\n")
+    print("| leak | load | controller | c | RMSE | saturated fraction | max abs u | jerk RMS true | "
+          "jerk RMS encoder | overshoot | sse | u RMS |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    prof = dig_and_dump()
+    for leak in (7.0, 0.0):
+        faults = [FaultEvent(0.0, "leakage_lpm", leak)] if leak else []
+        for load in LOADS:
+            for label, dof in (("faulty alone", None), ("FTC DoF_set 0.8", 0.8), ("FTC DoF_set 0.15", 0.15)):
+                for c in (1.0, 0.0):
+                    f = FOPID(preset("faulty"), 1000.0, derivative_weight=c)
+                    ctrl = f if dof is None else FaultTolerantPair(FOPID(preset("healthy"), 1000.0), f)
+                    r = run_closed_loop(prof, PlantParams(m_load=load), controller=ctrl, seed=seed, faults=faults,
+                                        dof_set=0.0 if dof is None else dof)
+                    m = segment_metrics(r, 0.0, prof.duration)
+                    print(f"| {leak:g} L/min | {load:g} kg | {label} | {c:g} | {m['rmse']:.4f} | "
+                          f"{r.metrics['saturated_fraction']:.4f} | {r.metrics['max_abs_u']:.2f} | "
+                          f"{m['jerk_rms']:.3f} | {m['jerk_rms_meas']:.3f} | {m['overshoot']:.4f} | "
+                          f"{m['sse']:.4f} | {m['u_rms']:.2f} |")
     print()
 
 
@@ -229,7 +215,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bench", action="store_true", help="only the loop speed per controller kind")
-    ap.add_argument("--dom", action="store_true", help="only the derivative-on-measurement prototype")
+    ap.add_argument("--dom", action="store_true", help="only the derivative on error vs on measurement table")
     args = ap.parse_args(argv)
     if args.bench:
         speed()

@@ -28,6 +28,11 @@ Design decisions (details and measurements in docs/control.md):
   equilibrium for the last error and the integrator is re-solved so that the
   new controller reproduces the last applied output; see :meth:`FOPID.set_params`
   for the bound on the first-sample jump.
+* Setpoint weight ``c`` of the derivative (``derivative_weight``): the
+  derivative filter acts on ``c r - y = e - (1 - c) r``.  ``c = 1`` is the
+  derivative on the error of Fig 5.1 (the default), ``c = 0`` the derivative
+  on the measurement, which removes the kick of a reference step while the
+  response to the measurement (hence the loop's stability) is unchanged.
 
 The per-sample update is a numba kernel over plain float64 arrays
 (:func:`fopid_step`), so compiled closed-loop simulations can call it
@@ -39,8 +44,8 @@ References
    controllers", IEEE Trans. Autom. Control 44(1), 208-214, 1999.
 .. [2] A. Tepljakov, FOMCON toolbox, ``oustapid`` (exact-integrator form).
 .. [3] K. J. Astrom, T. Hagglund, "Advanced PID Control", ISA 2006,
-   section 3.5 (integrator windup, conditional integration) and 3.6
-   (bumpless parameter changes).
+   section 3.4 (setpoint weighting), 3.5 (integrator windup, conditional
+   integration) and 3.6 (bumpless parameter changes).
 """
 
 from __future__ import annotations
@@ -65,38 +70,43 @@ __all__ = [
     "S_VPREV",
     "S_ELAST",
     "S_ULAST",
+    "S_RLAST",
 ]
 
 #: Output clamp in volts (motor drive range quoted by the thesis).
 DEFAULT_U_LIMIT = 6.4
 
 # Layout of the parameter vector ``par`` of the kernels.
-P_KP, P_KI, P_KD, P_DT, P_ULIM, P_GF, P_GD, P_AW = range(8)
+P_KP, P_KI, P_KD, P_DT, P_ULIM, P_GF, P_GD, P_AW, P_CD = range(9)
 # Layout of the state vector: scalars first, then the section states of the
 # integral-path filter O_{1-lam} and of the derivative filter O_mu.
-S_INT, S_VPREV, S_ELAST, S_ULAST = range(4)
-N_SCALAR_STATES = 4
+S_INT, S_VPREV, S_ELAST, S_ULAST, S_RLAST = range(5)
+N_SCALAR_STATES = 5
 
 AntiWindup = Literal["conditional", "none"]
 _AW_CODES = {"conditional": 1.0, "none": 0.0}
 
 
 @numba.njit(cache=True)
-def fopid_step(par, sos_f, sos_d, state, e):
+def fopid_step(par, sos_f, sos_d, state, e, r):
     """One FOPID sample: update ``state`` in place and return the clamped output.
 
     Parameters
     ----------
-    par : ndarray, shape (8,)
-        ``[kp, ki, kd, dt, u_limit, g_f, g_d, anti_windup]`` where ``g_f``,
-        ``g_d`` are the cascade gains of ``O_{1-lam}`` and ``O_mu`` and
-        ``anti_windup`` is 1.0 (conditional integration) or 0.0 (none).
+    par : ndarray, shape (9,)
+        ``[kp, ki, kd, dt, u_limit, g_f, g_d, anti_windup, c_d]`` where
+        ``g_f``, ``g_d`` are the cascade gains of ``O_{1-lam}`` and ``O_mu``,
+        ``anti_windup`` is 1.0 (conditional integration) or 0.0 (none) and
+        ``c_d`` is the setpoint weight of the derivative.
     sos_f, sos_d : ndarray, shape (n, 3)
         First-order sections of ``O_{1-lam}`` and ``O_mu``.
-    state : ndarray, shape (4 + 2n,)
-        ``[integral, v_prev, e_last, u_last, s_f..., s_d...]``.
+    state : ndarray, shape (5 + 2n,)
+        ``[integral, v_prev, e_last, u_last, r_last, s_f..., s_d...]``.
     e : float
         Control error (reference minus measurement).
+    r : float
+        Reference; only the derivative uses it, as ``e - (1 - c_d) r``
+        (irrelevant for ``c_d = 1``).
 
     Returns
     -------
@@ -107,7 +117,7 @@ def fopid_step(par, sos_f, sos_d, state, e):
     s_f = state[N_SCALAR_STATES:N_SCALAR_STATES + n]
     s_d = state[N_SCALAR_STATES + n:N_SCALAR_STATES + 2 * n]
     v = par[P_GF] * cascade_step(sos_f, s_f, e)
-    d = par[P_GD] * cascade_step(sos_d, s_d, e)
+    d = par[P_GD] * cascade_step(sos_d, s_d, e - (1.0 - par[P_CD]) * r)
     di = 0.5 * par[P_DT] * (v + state[S_VPREV])
     ulim = par[P_ULIM]
     u_free = par[P_KP] * e + par[P_KD] * d
@@ -131,6 +141,7 @@ def fopid_step(par, sos_f, sos_d, state, e):
         u = -ulim
     state[S_ELAST] = e
     state[S_ULAST] = u
+    state[S_RLAST] = r
     return u
 
 
@@ -138,17 +149,17 @@ def fopid_step(par, sos_f, sos_d, state, e):
 def fopid_rebase(par, sos_f, sos_d, state):
     """Re-initialise ``state`` for new parameters without an output jump.
 
-    The filter sections start at their equilibrium for the last error
-    ``e_last`` and the integral is solved so that
-    ``Kp e_last + Kd d_eq + Ki I = u_last`` (the last *applied* output).
-    ``e_last`` and ``u_last`` are kept.
+    The filter sections start at their equilibrium for the last inputs
+    (``e_last``; ``e_last - (1 - c_d) r_last`` for the derivative) and the
+    integral is solved so that ``Kp e_last + Kd d_eq + Ki I = u_last`` (the
+    last *applied* output).  ``e_last``, ``u_last`` and ``r_last`` are kept.
     """
     n = sos_f.shape[0]
     e = state[S_ELAST]
     s_f = state[N_SCALAR_STATES:N_SCALAR_STATES + n]
     s_d = state[N_SCALAR_STATES + n:N_SCALAR_STATES + 2 * n]
     v = par[P_GF] * cascade_equilibrium(sos_f, s_f, e)
-    d = par[P_GD] * cascade_equilibrium(sos_d, s_d, e)
+    d = par[P_GD] * cascade_equilibrium(sos_d, s_d, e - (1.0 - par[P_CD]) * state[S_RLAST])
     state[S_VPREV] = v
     state[S_INT] = (state[S_ULAST] - par[P_KP] * e - par[P_KD] * d) / par[P_KI]
 
@@ -160,6 +171,7 @@ class FOPIDState(NamedTuple):
     v_prev: float  # last output of O_{1-lam} (trapezoidal rule memory)
     e_last: float
     u_last: float  # last applied (clamped) output
+    r_last: float  # last reference (used by a derivative weight below 1)
     frac_states: np.ndarray
     deriv_states: np.ndarray
 
@@ -187,6 +199,10 @@ class FOPID:
     prewarp : float, optional
         Tustin prewarping frequency in rad/s (none by default; below
         0.1 Nyquist the unwarped error is < 0.06 dB, 0.25 deg).
+    derivative_weight : float
+        Setpoint weight ``c`` in ``[0, 1]`` of the derivative: it acts on
+        ``c r - y``; 1 (default) is the derivative on the error, 0 the
+        derivative on the measurement (no kick on reference steps).
 
     Examples
     --------
@@ -204,6 +220,7 @@ class FOPID:
         u_limit: float = DEFAULT_U_LIMIT,
         anti_windup: AntiWindup = "conditional",
         prewarp: float | None = None,
+        derivative_weight: float = 1.0,
     ) -> None:
         if not (np.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be positive and finite, got {rate_hz}")
@@ -211,6 +228,8 @@ class FOPID:
             raise ValueError(f"u_limit must be positive and finite, got {u_limit}")
         if anti_windup not in _AW_CODES:
             raise ValueError(f"anti_windup must be one of {sorted(_AW_CODES)}, got {anti_windup!r}")
+        if not 0.0 <= derivative_weight <= 1.0:
+            raise ValueError(f"derivative_weight must lie in [0, 1], got {derivative_weight}")
         if band is None:
             self.band = default_band(rate_hz, order)
         else:
@@ -225,6 +244,7 @@ class FOPID:
         self.u_limit = float(u_limit)
         self.anti_windup = anti_windup
         self.prewarp = prewarp
+        self.derivative_weight = float(derivative_weight)
         n = 2 * self.band.order + 1
         self._state = np.zeros(N_SCALAR_STATES + 2 * n)
         self._design(params)
@@ -247,20 +267,23 @@ class FOPID:
                 self._frac.gain,
                 self._deriv.gain,
                 _AW_CODES[self.anti_windup],
+                self.derivative_weight,
             ]
         )
 
     # -- per-sample interface -------------------------------------------
-    def step(self, t: float, dt: float, error: float) -> float:
+    def step(self, t: float, dt: float, error: float, reference: float = 0.0) -> float:
         """Advance one sample and return the clamped output in volts.
 
         ``t`` is accepted for the common ``step(t, dt, ...)`` interface; the
         controller is time-invariant.  ``dt`` must equal ``1/rate_hz``
         (relative tolerance 1e-6): the filters are designed for that rate.
+        ``reference`` matters only with a ``derivative_weight`` below 1.
         """
         if abs(dt * self.rate_hz - 1.0) > 1e-6:
             raise ValueError(f"dt = {dt} does not match the design rate {self.rate_hz} Hz")
-        return fopid_step(self._par, self._frac.sos, self._deriv.sos, self._state, float(error))
+        return fopid_step(self._par, self._frac.sos, self._deriv.sos, self._state, float(error),
+                          float(reference))
 
     def reset(self) -> None:
         """Zero all states (integrator, filters, last error and output)."""
@@ -273,7 +296,7 @@ class FOPID:
         and the integrator is solved so that the new controller reproduces
         the last applied output ``u``.  The first output after the change is
         then exactly what an equilibrated controller with the new parameters
-        would produce (before clamping)::
+        would produce (before clamping; constant reference)::
 
             u_next - u = (Kp + Kd d0 + Ki T f0 / 2) (e_next - e) + Ki T F(1) e
 
@@ -296,6 +319,7 @@ class FOPID:
             float(s[S_VPREV]),
             float(s[S_ELAST]),
             float(s[S_ULAST]),
+            float(s[S_RLAST]),
             s[N_SCALAR_STATES:N_SCALAR_STATES + n].copy(),
             s[N_SCALAR_STATES + n:].copy(),
         )

@@ -53,6 +53,7 @@ from eha.control.fopid import (
     P_KI,
     S_ELAST,
     S_INT,
+    S_RLAST,
     S_ULAST,
     fopid_rebase,
     fopid_step,
@@ -81,7 +82,7 @@ def track_output(par, state, u_applied, u_own):
 
 
 @njit(cache=True, error_model="numpy")
-def ftc_step(par_h, sos_fh, sos_dh, s_h, par_f, sos_ff, sos_df, s_f, e, dof_set, bp, tracking):
+def ftc_step(par_h, sos_fh, sos_dh, s_h, par_f, sos_ff, sos_df, s_f, e, r, dof_set, bp, tracking):
     """One sample of the fault-tolerant pair: two FOPIDs blended by eq 62.
 
     Parameters
@@ -93,6 +94,8 @@ def ftc_step(par_h, sos_fh, sos_dh, s_h, par_f, sos_ff, sos_df, s_f, e, dof_set,
         The same for the faulty-condition FOPID (``U_F``).
     e : float
         Velocity error, m/s.
+    r : float
+        Velocity reference, m/s (for a derivative weight below 1).
     dof_set : float
         Latched degree of fault (NaN: no fault information, ``U_H``).
     bp : ndarray, shape (6,)
@@ -105,8 +108,8 @@ def ftc_step(par_h, sos_fh, sos_dh, s_h, par_f, sos_ff, sos_df, s_f, e, dof_set,
     (float, float, float, float)
         ``(U, U_H, U_F, w_F)``; ``U`` lies within both clamps.
     """
-    u_h = fopid_step(par_h, sos_fh, sos_dh, s_h, e)
-    u_f = fopid_step(par_f, sos_ff, sos_df, s_f, e)
+    u_h = fopid_step(par_h, sos_fh, sos_dh, s_h, e, r)
+    u_f = fopid_step(par_f, sos_ff, sos_df, s_f, e, r)
     w_h, w_f = arbiter_weights(dof_set, bp)
     u = w_h * u_h + w_f * u_f
     if tracking:
@@ -125,6 +128,10 @@ class LoopSettings(BaseModel):
     healthy: FOPIDParams = Field(default_factory=lambda: preset("healthy"))
     faulty: FOPIDParams = Field(default_factory=lambda: preset("faulty"))
     fopid_order: int = Field(default=2, ge=2, le=4)
+    healthy_derivative_weight: float = Field(
+        default=1.0, ge=0.0, le=1.0, description="setpoint weight of U_H's derivative (1: on the error, 0: on v)")
+    faulty_derivative_weight: float = Field(
+        default=1.0, ge=0.0, le=1.0, description="setpoint weight of U_F's derivative (1: on the error, 0: on v)")
     u_limit: float = Field(default=6.4, gt=0, le=10.0, description="motor command bound [V]")
     velocity_window: int = Field(default=100, ge=2, le=5000, description="regression length N (eq 32)")
     hysteresis_pa: float = Field(default=DEFAULT_OMEGA, ge=0, description="valve hysteresis Omega [Pa]")
@@ -162,15 +169,16 @@ class VelocityLoop:
         self.mode: str = "idle"
         self.reset()
 
-    def _fopid(self, params: FOPIDParams) -> FOPID:
-        return FOPID(params, self.rate_hz, order=self.settings.fopid_order, u_limit=self.settings.u_limit)
+    def _fopid(self, params: FOPIDParams, derivative_weight: float) -> FOPID:
+        return FOPID(params, self.rate_hz, order=self.settings.fopid_order, u_limit=self.settings.u_limit,
+                     derivative_weight=derivative_weight)
 
     def reset(self) -> None:
         s = self.settings
         self._buf, self._reg = regression_state(s.velocity_window)
         self.pid = PID(s.pid.model_copy(update={"u_limit": s.u_limit}))
-        self.fo_h = self._fopid(s.healthy)
-        self.fo_f = self._fopid(s.faulty)
+        self.fo_h = self._fopid(s.healthy, s.healthy_derivative_weight)
+        self.fo_f = self._fopid(s.faulty, s.faulty_derivative_weight)
         self.sol_y = False
         self.sol_z = False
         self.u_last = 0.0
@@ -210,12 +218,13 @@ class VelocityLoop:
         s[S_I] = u_applied - g[G_KP] * error
         s[S_U_LAST] = u_applied
 
-    def _track_fopids(self, u_applied: float, error: float) -> None:
+    def _track_fopids(self, u_applied: float, error: float, ref: float) -> None:
         """Make both FOPIDs reproduce ``u_applied`` from filters at equilibrium."""
         for c in (self.fo_h, self.fo_f):
             st = c.state_vector
             st[S_ELAST] = error
             st[S_ULAST] = u_applied
+            st[S_RLAST] = ref
             st[N_SCALAR_STATES:] = 0.0
             fopid_rebase(*c.kernel_data, st)
 
@@ -245,14 +254,14 @@ class VelocityLoop:
             if s.controller == "pid":
                 u = self.pid.step(t, dt, ref, v)
                 u_h = u
-                self._track_fopids(u, error)
+                self._track_fopids(u, error, ref)
             else:
                 # "fopid" is the pair at DoF_set 0 (U = U_H exactly); U_F tracks it,
                 # so that a switch to "ftc" starts without a jump.
                 ftc = s.controller == "ftc"
                 u, u_h, u_f, w_f = ftc_step(*self.fo_h.kernel_data, self.fo_h.state_vector,
                                             *self.fo_f.kernel_data, self.fo_f.state_vector,
-                                            error, latch.dof_set if ftc else 0.0, self._bp,
+                                            error, ref, latch.dof_set if ftc else 0.0, self._bp,
                                             s.ftc_tracking or not ftc)
                 w = (1.0 - float(w_f), float(w_f))
                 self._track_pid(u, error)
@@ -265,7 +274,7 @@ class VelocityLoop:
                 u = 0.0
             u = float(np.clip(u, -s.u_limit, s.u_limit))
             self._track_pid(u, error)
-            self._track_fopids(u, error)
+            self._track_fopids(u, error, ref)
         self.sol_y, self.sol_z = valve_update(p_a - s.alpha_ab * p_b, self.sol_y, self.sol_z, s.hysteresis_pa)
         self.u_last = u
         return LoopOutput(

@@ -137,11 +137,11 @@ def _loop_kernel(ls, buf, st, pink_a, pink_b, k0, p, n_sub, dt, v_gain, c, norma
             u = pid_step(pid_g, pid_s, ref[k], v_est, dt)
             u_h = u
         elif kind == CTRL_FOPID:
-            u = fopid_step(fh_par, fh_sos_f, fh_sos_d, fh_s, ref[k] - v_est)
+            u = fopid_step(fh_par, fh_sos_f, fh_sos_d, fh_s, ref[k] - v_est, ref[k])
             u_h = u
         else:
             u, u_h, u_f, w_f = ftc_step(fh_par, fh_sos_f, fh_sos_d, fh_s, ff_par, ff_sos_f, ff_sos_d,
-                                        ff_s, ref[k] - v_est, dof[k], bp, tracking)
+                                        ff_s, ref[k] - v_est, ref[k], dof[k], bp, tracking)
         sol_y, sol_z = valve_update(pa_m - alpha_ab * pb_m, sol_y, sol_z, omega)
         row = out[k]
         row[T_REF] = ref[k]
