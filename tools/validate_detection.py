@@ -116,6 +116,24 @@ def effect_sizes(model, seeds=(30, 31), duration=400.0):
                   f"| {(f.mean() - h.mean()) / h.std():.2f} | {(f > h.max()).mean():.3f} |")
 
 
+def isolation_check(seeds=(10, 11), duration=300.0):
+    """Operating-mode isolation (section 4.2.2, jerk levels 1 and 4) on the simulator."""
+    from eha.detection.isolation import isolate_operating, operating_reference
+
+    print(f"\nOperating-mode isolation (jerk, db4 levels 1 / 4, reference: healthy seeds 0-2, {duration:g} s; "
+          f"faults from t = 0, seeds {seeds}): type (confidence) [evidence leak / bulk]\n")
+    print("| load kg | case | result per seed |\n|---|---|---|")
+    cases = [("healthy", [])] + [(f"leak {v:g} L/min", [(0.0, "leakage_lpm", v)]) for v in (3.2, 7.0)] + \
+            [(f"bulk modulus {v / 1e6:g} MPa", [(0.0, "bulk_modulus", v)]) for v in (344.5e6, 1378e6)]
+    for load in (163.0, 367.0):
+        ref = operating_reference([scenario_signal("jerk", load, s, duration) for s in (0, 1, 2)])
+        for label, faults in cases:
+            res = [isolate_operating(scenario_signal("jerk", load, s, duration, faults), ref) for s in seeds]
+            cells = "; ".join(f"{r.fault_type} ({r.confidence:.2f}) [{r.evidence['internal_leakage']:.2f} / "
+                              f"{r.evidence['bulk_modulus']:.2f}]" for r in res)
+            print(f"| {load:g} | {label} | {cells} |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--signal", nargs="+", default=["p_b", "jerk", "p_a"])
@@ -127,7 +145,11 @@ def main(argv=None):
                     help="only the per-load effect size of 7 L/min with the packaged calibration")
     ap.add_argument("--ideal-sensors", action="store_true",
                     help="sensitivity check: 16-bit ADC, no pressure noise (not the identified chain)")
+    ap.add_argument("--isolation", action="store_true", help="only the operating-mode isolation table")
     args = ap.parse_args(argv)
+    if args.isolation:
+        isolation_check()
+        return
     if args.effect:
         from importlib.resources import files
 
