@@ -1,31 +1,46 @@
 """Solenoid logic with hysteresis."""
 
 import numpy as np
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from eha.control.valve import SolenoidLogic, load_pressure, valve_update
 
 
-@given(p=st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=200), omega=st.floats(0.0, 0.5e6))
+@settings(deadline=None)  # the first call may compile the kernel
+@given(p=st.lists(st.tuples(st.floats(-1e6, 1e6), st.floats(-1e6, 1e6)), min_size=1, max_size=200),
+       omega=st.floats(0.0, 0.5e6))
 def test_one_solenoid_on_and_switch_only_past_omega(p, omega):
     y, z = False, False
-    for k, pl in enumerate(p):
-        ny, nz = valve_update(pl, y, z, omega)
+    for k, (pl, dp) in enumerate(p):
+        ny, nz = valve_update(pl, y, z, omega, dp)
         assert ny != nz  # exactly one energised
-        if k == 0:
-            assert ny == (pl >= 0.0)  # first choice by the sign, inside the band too
+        if k == 0 and abs(pl) <= omega:
+            assert ny == (dp > 0.0)  # first choice inside the band: the lower chamber
         elif (ny, nz) != (y, z):
             assert abs(pl) > omega
             assert ny == (pl > 0)
         y, z = ny, nz
 
 
-@given(pl=st.floats(-0.2e6, 0.2e6), omega=st.floats(0.2e6, 0.5e6))
-def test_de_energised_start_is_left_inside_the_band(pl, omega):
+@settings(deadline=None)
+@given(pl=st.floats(-0.2e6, 0.2e6), dp=st.floats(-1e6, 1e6), omega=st.floats(0.2e6, 0.5e6))
+def test_de_energised_start_opens_the_lower_chamber_inside_the_band(pl, dp, omega):
     # Both off is the disarmed safe state, not an operating one: with it a
     # retraction traps the area-ratio flow (docs/control.md section 7).
-    assert valve_update(pl, False, False, omega) == (pl >= 0.0, pl < 0.0)
+    assert valve_update(pl, False, False, omega, dp) == (dp > 0.0, dp <= 0.0)
+
+
+def test_de_energised_start_beyond_the_band_follows_p_l():
+    assert valve_update(0.3e6, False, False, 0.2e6, -1e6) == (True, False)
+    assert valve_update(-0.3e6, False, False, 0.2e6, 1e6) == (False, True)
+
+
+def test_rest_pressures_at_home_open_side_a():
+    # At rest at home without load p_a is the charge pressure and p_b = p_a / alpha:
+    # p_L = 0 (its sign is noise) and side a is the one already at charge pressure.
+    v = SolenoidLogic(omega=0.2e6)
+    assert v.update_pressures(0.5516e6, 0.5516e6 / 0.75) == (False, True)
 
 
 def test_zero_hysteresis_follows_sign():
@@ -44,6 +59,6 @@ def test_hysteresis_band_keeps_state():
 
 
 def test_invalid_latch_resolved_and_load_pressure():
-    assert valve_update(0.0, True, True, 0.2e6) == (True, False)
-    assert valve_update(-1.0, True, True, 0.2e6) == (False, True)
+    assert valve_update(0.0, True, True, 0.2e6, -1.0) == (True, False)
+    assert valve_update(-1.0, True, True, 0.2e6, 1.0) == (False, True)
     assert np.isclose(load_pressure(1e6, 1e6), 0.25e6)

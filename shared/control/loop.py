@@ -275,7 +275,8 @@ class VelocityLoop:
             u = float(np.clip(u, -s.u_limit, s.u_limit))
             self._track_pid(u, error)
             self._track_fopids(u, error, ref)
-        self.sol_y, self.sol_z = valve_update(p_a - s.alpha_ab * p_b, self.sol_y, self.sol_z, s.hysteresis_pa)
+        self.sol_y, self.sol_z = valve_update(p_a - s.alpha_ab * p_b, self.sol_y, self.sol_z, s.hysteresis_pa,
+                                              p_a - p_b)
         self.u_last = u
         return LoopOutput(
             u=float(u), sol_y=bool(self.sol_y), sol_z=bool(self.sol_z), velocity=v, reference=ref,

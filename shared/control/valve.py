@@ -9,15 +9,22 @@ sign of ``p_L`` (and keeps the state at exactly ``p_L = 0``).  The two
 solenoids are never energised together.
 
 The logic has two states only (section 2.2: "the directional valve has two
-states"), so from the de-energised start (both solenoids off: the safe state
-of a disarmed actuator, a fresh controller) the first update energises a
-solenoid by the sign of ``p_L`` (y for ``p_L >= 0``) without waiting for
-``+-Omega``; the hysteresis delays *switching* between the two, not the first
-choice.  Why: with both paths closed the single-rod cylinder's area
+states"), so the first update from the de-energised start (both solenoids
+off: the safe state of a disarmed actuator, a fresh controller) always
+energises one: by the sign of ``p_L`` beyond ``+-Omega``, and inside the band
+the side at the lower chamber pressure (y if ``p_b < p_a``, else z).  The
+hysteresis delays *switching* between the two states, not the first choice.
+Why energise at once: with both paths closed the single-rod cylinder's area
 difference ``(A_a - A_b) v`` has nowhere to go on a retraction, both chambers
 are compressed together (``p_L`` stays near the small load force, inside
 ``+-Omega``, so the latch never switches) and the rod side climbs to the
-relief pressure.  Measured in docs/control.md (section 7).
+relief pressure.  Why the lower side inside the band: there the sign of
+``p_L`` is sensor noise, while the make-up check valves hold both chambers
+at or above the charge pressure, so the lower one is the nearest to it and
+opening it to the charge line moves the least oil (at rest at home, 0 kg,
+``p_a`` is the charge pressure and ``p_b = p_a / alpha_ab``: opening side b
+instead let the rod creep 4 mm before the first pulse).  Measured in
+docs/control.md (section 7).
 
 The latch is passed in and out (no hidden state) so the same function serves
 the services, the compiled closed loop and the tests.
@@ -37,7 +44,7 @@ DEFAULT_OMEGA = 0.2e6
 
 
 @njit(cache=True, error_model="numpy")
-def valve_update(p_l, sol_y, sol_z, omega):
+def valve_update(p_l, sol_y, sol_z, omega, dp_ab):
     """Next solenoid state from the load pressure and the latched state.
 
     Parameters
@@ -48,6 +55,9 @@ def valve_update(p_l, sol_y, sol_z, omega):
         Latched solenoid states.
     omega : float
         Hysteresis half-width (>= 0), Pa.
+    dp_ab : float
+        ``p_a - p_b``, Pa: picks the side to open from the de-energised
+        state inside the band (y if positive, else z).
 
     Returns
     -------
@@ -58,10 +68,12 @@ def valve_update(p_l, sol_y, sol_z, omega):
         return True, False
     if p_l < -omega:
         return False, True
-    if sol_y == sol_z:
-        # Nothing latched yet (both off) or an invalid latch (both on): the
-        # sign of p_L decides, as the logic without hysteresis would.
+    if sol_y and sol_z:
+        # An invalid latch (both on) is resolved by the sign of p_L.
         return p_l >= 0.0, p_l < 0.0
+    if not (sol_y or sol_z):
+        # Nothing latched yet: open the chamber at the lower pressure.
+        return dp_ab > 0.0, dp_ab <= 0.0
     return sol_y, sol_z
 
 
@@ -90,12 +102,17 @@ class SolenoidLogic:
         self.alpha_ab = float(alpha_ab)
         self.state = (bool(sol_y), bool(sol_z))
 
-    def update(self, p_l: float) -> tuple[bool, bool]:
-        """Feed the load pressure (Pa) and return ``(sol_y, sol_z)``."""
-        y, z = valve_update(float(p_l), self.state[0], self.state[1], self.omega)
+    def update(self, p_l: float, dp_ab: float | None = None) -> tuple[bool, bool]:
+        """Feed the load pressure (Pa) and return ``(sol_y, sol_z)``.
+
+        ``dp_ab = p_a - p_b`` picks the first side inside the band; without
+        it the sign of ``p_l`` does.
+        """
+        dp = float(p_l) if dp_ab is None else float(dp_ab)
+        y, z = valve_update(float(p_l), self.state[0], self.state[1], self.omega, dp)
         self.state = (bool(y), bool(z))
         return self.state
 
     def update_pressures(self, p_a: float, p_b: float) -> tuple[bool, bool]:
         """Feed the chamber pressures (Pa) and return ``(sol_y, sol_z)``."""
-        return self.update(load_pressure(p_a, p_b, self.alpha_ab))
+        return self.update(load_pressure(p_a, p_b, self.alpha_ab), p_a - p_b)

@@ -15,7 +15,7 @@ One numba kernel runs, per loop sample ``k`` (time ``t_k = k dt``):
    its own state arrays;
 4. the solenoid logic with hysteresis on the *measured* load pressure
    (:func:`eha.control.valve.valve_update`; the first sample energises a
-   solenoid by the sign of ``p_L``, the loop never runs with both off);
+   solenoid, the loop never runs with both off);
 5. the valve paths' openings toward the solenoid commands (switching lag,
    :func:`eha.plant.model.valve_opening`) and the plant over ``[t_k, t_k + dt]``
    with the inputs held (RK4 sub-steps, :func:`eha.plant.model.rk4_advance`),
@@ -142,7 +142,7 @@ def _loop_kernel(ls, buf, st, pink_a, pink_b, k0, p, n_sub, dt, v_gain, c, norma
         else:
             u, u_h, u_f, w_f = ftc_step(fh_par, fh_sos_f, fh_sos_d, fh_s, ff_par, ff_sos_f, ff_sos_d,
                                         ff_s, ref[k] - v_est, ref[k], dof[k], bp, tracking)
-        sol_y, sol_z = valve_update(pa_m - alpha_ab * pb_m, sol_y, sol_z, omega)
+        sol_y, sol_z = valve_update(pa_m - alpha_ab * pb_m, sol_y, sol_z, omega, pa_m - pb_m)
         row = out[k]
         row[T_REF] = ref[k]
         row[T_X] = x_p
