@@ -1,23 +1,37 @@
-"""Fault-detector service: Degree of Fault on ``fault/dof`` at every update.
+"""Fault-detector service: Degree of Fault on ``fault/dof``.
 
-Subscribes ``sensor/denoised`` (:class:`~eha.messages.DenoisedSample`, the
-denoiser's output; default) or ``sensor/raw`` (:class:`~eha.messages.SensorSample`,
-conditioned here), selected by the setting ``input``.  Publishes one
-:class:`~eha.messages.FaultStatus` per update of the online fault decision
-(every fractal point and every level-4 coefficient: 1/512 and 1/16 of the
-samples), see :mod:`eha.services.fault_detector.monitor`.
+Two methods, selected by the setting ``method``:
 
-Samples wait in Zenoh's bounded FIFO channel (``queue_size``) instead of a
-Python callback per sample: at 1 kHz the per-sample callback alone cost
-7.9 % of a core, the channel 4.4 % (``docs/fault_detection.md``).  A worker
-thread wakes every ``batch_s``, drains the channel and processes the samples
-as blocks of consecutive ``seq``.  Nothing is skipped silently: a sample
-lost anywhere upstream (transport congestion, a full channel) is a hole in
-``seq``, counted in ``sequence_gaps``.  Malformed payloads are dropped by the decoder (``dropped:<key>``);
-non-finite or implausible samples (``bad_samples``, ``bad:<reason>``) are
-dropped and leave a hole.  Holes of up to ``max_bridge`` samples are filled
-by interpolation (``bridged_samples``); longer ones restart the windows
-(``sequence_gaps``).
+``flow_balance`` (default)
+    The volumetric balance of the closed chamber
+    (:mod:`eha.detection.flow_balance`): subscribes ``sensor/raw``
+    (:class:`~eha.messages.SensorSample`), ``actuator/command``
+    (:class:`~eha.messages.ActuatorCommand`) and ``actuator/state``
+    (:class:`~eha.messages.ActuatorState`), joins every sample with the command
+    the actuator applied over it (:mod:`eha.services.fault_detector.join`) and
+    publishes one :class:`~eha.messages.FaultStatus` per completed block
+    (every 0.5 s), see :mod:`eha.services.fault_detector.flow`.  The three
+    keys share one arrival-ordered queue: the join needs their order of arrival.
+``fractal``
+    The fractal/wavelet DoF of thesis chapter 4: subscribes ``sensor/denoised``
+    (:class:`~eha.messages.DenoisedSample`, the denoiser's output; default) or
+    ``sensor/raw`` (conditioned here), selected by ``input``, and publishes one
+    status per update of the online fault decision (every fractal point and
+    every level-4 coefficient: 1/512 and 1/16 of the samples), see
+    :mod:`eha.services.fault_detector.monitor`.  Samples wait in Zenoh's
+    bounded FIFO channel (``queue_size``) instead of a Python callback per
+    sample: at 1 kHz the per-sample callback alone cost 7.9 % of a core, the
+    channel 4.4 % (``docs/fault_detection.md``).
+
+A worker thread wakes every ``batch_s``, takes what has arrived and processes
+it in blocks.  Nothing is skipped silently: a sample lost anywhere upstream
+(transport congestion, a full queue) is a hole in ``seq``, counted in
+``sequence_gaps``.  Malformed payloads are dropped by the decoder
+(``dropped:<key>``); non-finite or implausible samples (``bad_samples``,
+``bad:<reason>``) are dropped and leave a hole.  ``fractal``: holes of up to
+``max_bridge`` samples are filled by interpolation (``bridged_samples``),
+longer ones restart the windows.  ``flow_balance``: every hole restarts the
+estimate.
 
 Commands: ``fault/cmd/dormant`` (thesis 5.4.2: the controller, after latching
 ``DoF_set``) stops the processing and, every ``dormant_status_every``
@@ -31,15 +45,19 @@ from __future__ import annotations
 import logging
 import threading
 from pathlib import Path
+from collections import deque
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
 
 from eha.detection.dof import DegreeOfFault
-from eha.messages import DenoisedSample, Request, SensorSample
+from eha.detection.flow_balance import FlowBalanceModel, default_model
+from eha.messages import ActuatorCommand, ActuatorState, DenoisedSample, Request, SensorSample
+from eha.safety import GuardSettings
 from eha.service import Service, service_main
 from eha.services.denoiser.pipeline import SampleLimits, bad_sample_reason
+from eha.services.fault_detector.flow import FlowMonitor
 from eha.services.fault_detector.monitor import FaultMonitor
 from eha.settings import ServiceSettings
 
@@ -56,40 +74,164 @@ def load_model(path: str) -> DegreeOfFault:
     return DegreeOfFault.model_validate_json(text)
 
 
+def load_flow_model(path: str) -> FlowBalanceModel:
+    """Flow-balance calibration from ``path``, or the packaged simulated-rig one if empty."""
+    if path:
+        return FlowBalanceModel.model_validate_json(Path(path).read_text())
+    return default_model()
+
+
 class FaultDetectorSettings(ServiceSettings):
+    method: Literal["flow_balance", "fractal"] = Field(
+        default="flow_balance", description="flow_balance: closed-chamber volume balance (sensor/raw + "
+        "actuator/command + actuator/state); fractal: the fractal/wavelet DoF of thesis ch. 4")
+    flow_calibration: str = Field(
+        default="", description="flow_balance: calibration JSON (empty: packaged simulated rig)")
+    guard: GuardSettings = Field(
+        default_factory=GuardSettings, description="flow_balance: the actuator guard's u_limit and timeout_s")
+    state_wait: int = Field(default=50, ge=1, description="flow_balance: samples to wait for the "
+                            "actuator/state of a sample's step before joining without it")
     input: Literal["denoised", "raw"] = Field(
-        default="denoised", description="sensor/denoised from the denoiser, or sensor/raw denoised here")
-    calibration: str = Field(default="", description="DoF calibration JSON (empty: packaged simulated rig)")
+        default="denoised", description="fractal: sensor/denoised from the denoiser, or sensor/raw denoised here")
+    calibration: str = Field(default="", description="fractal: DoF calibration JSON (empty: packaged simulated rig)")
     limits: SampleLimits = Field(default_factory=SampleLimits)
-    queue_size: int = Field(default=16384, ge=16, description="capacity of the sample channel")
+    queue_size: int = Field(default=16384, ge=16, description="capacity of the sample channel / queue")
     dormant_status_every: int = Field(default=1000, ge=1, description="samples between dormant statuses")
     batch_s: float = Field(default=0.02, ge=0, le=1.0, description="worker wake-up period [s]: "
                            "samples are processed in blocks (the DoF changes every 16 samples)")
-    max_bridge: int = Field(default=8, ge=0, description="longest hole in seq [samples] filled by "
+    max_bridge: int = Field(default=8, ge=0, description="fractal: longest hole in seq [samples] filled by "
                             "interpolation instead of restarting the windows (0: restart at every hole)")
-    denoised_dt: float = Field(default=1e-3, gt=0, description="sample period of sensor/denoised [s] "
+    denoised_dt: float = Field(default=1e-3, gt=0, description="fractal: sample period of sensor/denoised [s] "
                                "(DenoisedSample carries no dt)")
 
 
 class FaultDetectorService(Service):
-    """Online Degree of Fault (thesis 4.4) with dormant/active states (5.4.2)."""
+    """Online fault detection (flow balance, or the DoF of thesis 4.4) with dormant/active states (5.4.2)."""
 
     name = "fault-detector"
 
     def __init__(self, settings: FaultDetectorSettings, session) -> None:
         super().__init__(settings, session)
         self.cfg = settings
-        self.model = load_model(settings.calibration)
-        self.monitor = FaultMonitor(self.model, settings.input, settings.instance or self.name,
-                                    settings.max_bridge)
         self._lock = threading.Lock()
         self._since_dormant_status = 0
+        name = settings.instance or self.name
+        if settings.method == "flow_balance":
+            self.flow_model = load_flow_model(settings.flow_calibration)
+            self.monitor = FlowMonitor(self.flow_model, name, settings.guard.u_limit, settings.guard.timeout_s,
+                                       settings.state_wait)
+            # Arrival-ordered (key, payload) of the three inputs: the callbacks only append.
+            self._inbox: deque[tuple[str, bytes]] = deque()
+            return
+        self.model = load_model(settings.calibration)
+        self.monitor = FaultMonitor(self.model, settings.input, name, settings.max_bridge)
         if settings.input == "raw":
             self._key, self._model_cls = self.keys.sensor_raw, SensorSample
         else:
             self._key, self._model_cls = self.keys.sensor_denoised, DenoisedSample
 
     def setup(self) -> None:
+        if self.cfg.method == "flow_balance":
+            self._setup_flow()
+        else:
+            self._setup_fractal()
+        self.command("fault", "dormant", self._cmd_dormant)
+        self.command("fault", "activate", self._cmd_activate)
+
+    # -- flow balance -------------------------------------------------------------------
+    def _setup_flow(self) -> None:
+        keys = self.keys
+        for key in (keys.sensor_raw, keys.actuator_command, keys.actuator_state):
+            self._declared.append(self.session.declare_subscriber(key, self._enqueue(key)))
+        self.start_worker(self._work_flow, "worker")
+
+    def _enqueue(self, key: str):
+        inbox, cap = self._inbox, self.cfg.queue_size
+
+        def on_sample(sample) -> None:
+            if len(inbox) >= cap:
+                self.count("queue_overflow")
+                return
+            inbox.append((key, sample.payload.to_bytes()))  # deque.append is atomic under the GIL
+
+        return on_sample
+
+    def _work_flow(self) -> None:
+        while not self.stop_event.wait(self.cfg.batch_s):
+            items = []
+            while self._inbox and len(items) < 8192:
+                items.append(self._inbox.popleft())
+            if not items:
+                continue
+            try:
+                with self._lock:
+                    self._process_flow(items)
+            except Exception:
+                self.count("worker_error")
+                log.exception("%s: processing failed", self.instance)
+
+    def _process_flow(self, items: list[tuple[str, bytes]]) -> None:
+        keys, mon, dec = self.keys, self.monitor, self.decoder
+        samples = 0
+        for key, payload in items:
+            if key == keys.sensor_raw:
+                msg = self._checked(key, SensorSample, payload)
+                if msg is not None:
+                    samples += 1
+                    if not mon.sample(msg.source, msg.seq, msg.t, msg.dt, msg.x, msg.p_a, msg.p_b):
+                        dec.reject(key, f"seq {msg.seq} not after the newest")
+            elif key == keys.actuator_command:
+                cmd = dec.decode(key, ActuatorCommand, payload)
+                if cmd is not None and cmd.reply_to is None:
+                    self.count("commands_without_reply_to")  # answers no sample: cannot be joined
+                elif cmd is not None:
+                    mon.command(cmd.reply_to, cmd.u, cmd.sol_y, cmd.sol_z)
+            else:
+                st = dec.decode(key, ActuatorState, payload)
+                if st is not None:
+                    mon.state(st.source, st.seq, st.u, st.sol_y, st.sol_z, st.armed, st.tripped)
+        self.count("samples", samples)
+        gaps = mon.gaps
+        out = mon.process()
+        if mon.gaps > gaps:
+            self.count("sequence_gaps", mon.gaps - gaps)
+        if mon.dormant:
+            self._dormant_tick(samples)
+            return
+        for status in out:
+            self.publish(keys.fault_dof, status)
+        self.count("published", len(out))
+
+    def _checked(self, key, model_cls, payload):
+        """Decoded sample, or None (malformed: counted by the decoder; implausible: ``bad_samples``)."""
+        msg = self.decoder.decode(key, model_cls, payload)
+        if msg is None:
+            return None
+        reason = bad_sample_reason(msg.p_a, msg.p_b, msg.x, self.cfg.limits)
+        if reason is not None:
+            self.count("bad_samples")
+            self.count(f"bad:{reason}")
+            return None
+        return msg
+
+    def _dormant_tick(self, samples: int) -> None:
+        self._since_dormant_status += samples
+        if self._since_dormant_status >= self.cfg.dormant_status_every:
+            self._since_dormant_status = 0
+            status = self.monitor.dormant_status()
+            if status is not None:
+                self.publish(self.keys.fault_dof, status)
+
+    def status(self):
+        st = super().status()
+        if self.cfg.method != "flow_balance":
+            return st
+        with self._lock:
+            join = {f"join_{k}": v for k, v in self.monitor.join.counters.items()}
+        return st.model_copy(update={"counters": {**st.counters, **join}})
+
+    # -- fractal ------------------------------------------------------------------------
+    def _setup_fractal(self) -> None:
         # Compile the decision's code paths before announcing the service.
         warm = FaultMonitor(self.model, self.cfg.input)
         n = 2 * self.model.fd_frame_len
@@ -100,10 +242,7 @@ class FaultDetectorService(Service):
         self._sub = self.session.declare_subscriber(self._key, zenoh.handlers.FifoChannel(self.cfg.queue_size))
         self._declared.append(self._sub)
         self.start_worker(self._work, "worker")
-        self.command("fault", "dormant", self._cmd_dormant)
-        self.command("fault", "activate", self._cmd_activate)
 
-    # -- worker -------------------------------------------------------------------------
     def _work(self) -> None:
         # Blocks accumulate between wake-ups: per-call overhead dominates one-sample pushes.
         while not self.stop_event.wait(self.cfg.batch_s):
@@ -122,27 +261,11 @@ class FaultDetectorService(Service):
                 self.count("worker_error")
                 log.exception("%s: processing failed", self.instance)
 
-    def _decode(self, payload: bytes):
-        msg = self.decoder.decode(self._key, self._model_cls, payload)
-        if msg is None:
-            return None
-        reason = bad_sample_reason(msg.p_a, msg.p_b, msg.x, self.cfg.limits)
-        if reason is not None:
-            self.count("bad_samples")
-            self.count(f"bad:{reason}")
-            return None
-        return msg
-
     def _process(self, payloads: list[bytes]) -> None:
-        msgs = [m for m in map(self._decode, payloads) if m is not None]
+        msgs = [m for m in (self._checked(self._key, self._model_cls, p) for p in payloads) if m is not None]
         self.count("samples", len(msgs))
         if self.monitor.dormant:
-            self._since_dormant_status += len(msgs)
-            if self._since_dormant_status >= self.cfg.dormant_status_every:
-                self._since_dormant_status = 0
-                status = self.monitor.dormant_status()
-                if status is not None:
-                    self.publish(self.keys.fault_dof, status)
+            self._dormant_tick(len(msgs))
             return
         col = self.monitor.column
         dt = self.cfg.denoised_dt if self.cfg.input == "denoised" else None
@@ -171,9 +294,13 @@ class FaultDetectorService(Service):
     # -- commands -----------------------------------------------------------------------
     def _state(self) -> dict[str, Any]:
         last = self.monitor.last
-        return {"dormant": self.monitor.dormant, "dof": last.dof if last else 0.0,
-                "detected": last.detected if last else False, "signal": self.model.signal,
-                "input": self.cfg.input}
+        state = {"dormant": self.monitor.dormant, "dof": last.dof if last else 0.0,
+                 "detected": last.detected if last else False, "method": self.cfg.method}
+        if self.cfg.method == "fractal":
+            state.update(signal=self.model.signal, input=self.cfg.input)
+        else:
+            state.update(fault_type=last.fault_type if last else "none")
+        return state
 
     def _cmd_dormant(self, req: Request):
         with self._lock:
