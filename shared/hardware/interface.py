@@ -394,6 +394,9 @@ class FakeHardware(Hardware):
         self._p = (fake.p_a, fake.p_b)
 
     def _open(self) -> tuple[FakeADS1x15Bus, FakeGPIO]:
+        if self.plant is not None:
+            # Compile/load the plant kernels now rather than in the first sample period.
+            EHAPlant(self.settings.fake.plant).step(0.0, 1e-3, 0.0, False, False)
         s = self.settings.adc
         chips = {s.channel_a.address: s.model, s.channel_b.address: s.model}
         bus = FakeADS1x15Bus(chips, clock=self.clock)
