@@ -299,3 +299,15 @@ def test_rate_checks():
         AdcSettings(data_rate=3300)
     with pytest.raises(ValidationError, match="pins must differ"):
         HardwareSettings(solenoids={"pin_y": 17})
+
+
+def test_continuous_two_chip_configuration_reads_from_the_first_sample():
+    adc = AdcSettings(model="ADS1015", data_rate=3300, mode="continuous", channel_b=AdcChannel(address=0x49))
+    hw = FakeHardware(HardwareSettings(adc=adc, fake=FakeSettings(realtime=False)),
+                      pressures=lambda t: (1.0e6, 2.0e6))
+    hw.configure()
+    hw.activate()
+    before = hw.bus.transactions
+    r = hw.read(0.0)
+    assert (r.p_a, r.p_b) == pytest.approx((1.0e6, 2.0e6), abs=hw.scale_a.sensor_config.pressure_lsb)
+    assert hw.bus.transactions - before == 2  # one conversion-register read per chip

@@ -43,6 +43,7 @@ from eha.hardware.ads1x15 import (
     Model,
     open_smbus,
     sample_budget,
+    worst_conversion_time,
 )
 from eha.hardware.encoder import EncoderSettings, QuadratureDecoder
 from eha.hardware.errors import HardwareError
@@ -278,6 +279,8 @@ class Hardware(ABC):
         if s.adc.mode == "continuous":
             for ch in (s.adc.channel_a, s.adc.channel_b):
                 self._adcs[ch.address].start_continuous(MUX[ch.mux], ch.full_scale)
+            # The conversion register holds the power-on 0 until the first conversion ends.
+            self.sleep(worst_conversion_time(s.adc.data_rate))
         self.active = True
 
     def _code(self, ch: AdcChannel) -> int:
