@@ -6,7 +6,7 @@ Backends
     Records every level and duty and lets tests fire edges.
 :class:`LgpioGPIO`
     The Raspberry Pi (4 and 5) through ``lgpio``, the kernel GPIO character
-    device library that Raspberry Pi OS ships and gpiozero itself uses
+    device library that Raspberry Pi OS ships and gpiozero 2 prefers
     underneath. It is used directly because gpiozero's PWM device rounds the
     duty to whole percent (``int(value * 100)``), 0.13 V steps at the motor,
     and its callbacks do not give the edge's level. Edge callbacks come from
@@ -147,8 +147,8 @@ class SysfsPWM:
     """One channel of the kernel PWM class (``/sys/class/pwm/pwmchip<N>/pwm<M>``).
 
     On a Raspberry Pi 4 enable it with ``dtoverlay=pwm,pin=18,func=2`` in
-    ``config.txt`` (GPIO 18 = chip 0 channel 0); on a Pi 5 the RP1 PWM is
-    ``pwmchip2`` (GPIO 18 = channel 2) with ``dtoverlay=pwm-2chan``.
+    ``config.txt`` (GPIO 18 = chip 0 channel 0); a Pi 5's RP1 PWM has its
+    own chip and channel numbers (see ``/sys/class/pwm``).
     Period and duty are integers in nanoseconds: 100 000 steps at 10 kHz.
     """
 
