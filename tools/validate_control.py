@@ -160,34 +160,43 @@ def faulty_saturation(seed: int) -> None:
     print()
 
 
-def derivative_on_measurement(seed: int) -> None:
+def derivative_on_measurement(seed: int, n_seeds: int = 5) -> None:
     """Faulty FOPID: derivative on the error (c = 1) vs on the measurement (c = 0).
 
     Same kernels, plant, noise and seed; only the setpoint weight of the
-    derivative (``FOPID(derivative_weight=...)``) differs.  Alone, and as the
-    faulty branch of the pair at DoF_set 0.8 (w_F = 1) and 0.15 (w_F = 0.5).
+    derivative (``FOPID(derivative_weight=...)``) differs.  Alone (as the
+    pair at DoF_set >= 0.8, w_F = 1, with tracking: identical samples) and as
+    the faulty branch of the pair at DoF_set 0.15 (w_F = 0.5).
     """
     from eha.sim.scenario import segment_metrics
 
+    seeds = list(range(seed, seed + n_seeds))
     print("### Faulty preset: derivative on the error (c = 1) vs on the measurement (c = 0), four pulses 0.05 m/s\n")
+    print(f"Seed {seed}; the last two columns are mean +- sd over seeds {seeds[0]}..{seeds[-1]}.\n")
     print("| leak | load | controller | c | RMSE | saturated fraction | max abs u | jerk RMS true | "
-          "jerk RMS encoder | overshoot | sse | u RMS |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "jerk RMS encoder | overshoot | sse | RMSE (seeds) | saturated (seeds) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     prof = dig_and_dump()
     for leak in (7.0, 0.0):
         faults = [FaultEvent(0.0, "leakage_lpm", leak)] if leak else []
         for load in LOADS:
-            for label, dof in (("faulty alone", None), ("FTC DoF_set 0.8", 0.8), ("FTC DoF_set 0.15", 0.15)):
+            for label, dof in (("faulty alone", None), ("FTC DoF_set 0.15", 0.15)):
                 for c in (1.0, 0.0):
-                    f = FOPID(preset("faulty"), 1000.0, derivative_weight=c)
-                    ctrl = f if dof is None else FaultTolerantPair(FOPID(preset("healthy"), 1000.0), f)
-                    r = run_closed_loop(prof, PlantParams(m_load=load), controller=ctrl, seed=seed, faults=faults,
-                                        dof_set=0.0 if dof is None else dof)
+                    runs = []
+                    for sd in seeds:
+                        f = FOPID(preset("faulty"), 1000.0, derivative_weight=c)
+                        ctrl = f if dof is None else FaultTolerantPair(FOPID(preset("healthy"), 1000.0), f)
+                        runs.append(run_closed_loop(prof, PlantParams(m_load=load), controller=ctrl, seed=sd,
+                                                    faults=faults, dof_set=0.0 if dof is None else dof))
+                    r = runs[0]
                     m = segment_metrics(r, 0.0, prof.duration)
+                    rm = np.array([x.rmse for x in runs])
+                    sat = np.array([x.metrics["saturated_fraction"] for x in runs])
                     print(f"| {leak:g} L/min | {load:g} kg | {label} | {c:g} | {m['rmse']:.4f} | "
                           f"{r.metrics['saturated_fraction']:.4f} | {r.metrics['max_abs_u']:.2f} | "
                           f"{m['jerk_rms']:.3f} | {m['jerk_rms_meas']:.3f} | {m['overshoot']:.4f} | "
-                          f"{m['sse']:.4f} | {m['u_rms']:.2f} |")
+                          f"{m['sse']:.4f} | {rm.mean():.4f} +- {rm.std(ddof=1):.4f} | "
+                          f"{sat.mean():.4f} +- {sat.std(ddof=1):.4f} |")
     print()
 
 
