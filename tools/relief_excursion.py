@@ -21,7 +21,7 @@ This script prints, in-process (no Zenoh):
    four pulses and on the tuner's short-rest move (docs/tuning.md section 6);
 3. a trace around the excursion of one legacy run.
 
-    python tools/relief_excursion.py              # about 1 min on one core
+    python tools/relief_excursion.py              # about 30 s
     python tools/relief_excursion.py --seeds 5    # quicker
 """
 
