@@ -16,13 +16,18 @@ Prints, best of ``--repeat`` runs (2 shared noisy cores):
   figures (``eha.hardware.ads1x15.sample_budget``) for the configurations of
   ``docs/io_bridge.md``.
 
+With ``--loop``, additionally: a hub, the io-bridge (fake plant, 163 kg, 100 Hz)
+and the controller as real processes on loopback run ``step-0.05``; prints
+the bridge's counters (hardware read time, sample -> command latency, late
+commands, guard trips).
+
 The fake's cost is an upper bound of what the Python side adds on a PC; a
 Raspberry Pi 4 core is roughly 3-5x slower, and the real bus adds kernel
 ioctl time per transaction that no fake can show.
 
 Usage::
 
-    python tools/bench/bench_io_bridge.py [--repeat 3] [--samples 5000]
+    python tools/bench/bench_io_bridge.py [--repeat 3] [--samples 5000] [--loop]
 """
 
 from __future__ import annotations
@@ -70,10 +75,50 @@ def simulator_us(n: int) -> float:
     return (time.perf_counter() - start) / n * 1e6
 
 
+def loop_counters(profile: str = "step-0.05") -> dict[str, int]:
+    """Run ``profile`` with the controller against the fake-plant bridge; the bridge's counters."""
+    import socket
+    import subprocess
+    import sys
+
+    import zenoh
+
+    from eha.client import alive_services, request, service_status
+    from eha.keys import Keys
+    from eha.processes import stop_processes
+    from eha.zenoh_config import ZenohSettings, hub_settings, to_zenoh_config
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    keys = Keys("benchiob")
+    session = zenoh.open(to_zenoh_config(hub_settings(ZenohSettings(rig=keys.rig), endpoint)))
+    common = ["--connect", endpoint, "--rig", keys.rig]
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "eha.services.io_bridge", *common, "--set", "fake.plant.m_load=163"]),
+        subprocess.Popen([sys.executable, "-m", "eha.services.controller", *common]),
+    ]
+    try:
+        deadline = time.monotonic() + 120.0
+        while len(alive_services(session, keys, timeout=0.3)) < 2:
+            if time.monotonic() > deadline:
+                raise TimeoutError("services did not come up")
+        ack = request(session, keys.command("control", "run"), {"profile": profile})
+        time.sleep(float(ack.state.get("duration_s", 6.0)) + 1.0)
+        for st in service_status(session, keys, timeout=2.0):
+            if st.service == "io-bridge":
+                return st.counters
+        raise RuntimeError("io-bridge did not answer status")
+    finally:
+        stop_processes(procs)
+        session.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--samples", type=int, default=5000)
+    parser.add_argument("--loop", action="store_true", help="also run the controller against the bridge")
     args = parser.parse_args(argv)
 
     base = min(simulator_us(args.samples) for _ in range(args.repeat))
@@ -92,6 +137,12 @@ def main(argv: list[str] | None = None) -> int:
             b = sample_budget(dr, 2, mode, i2c_hz)
             print(f"  {model} {dr:5d} SPS {mode:12s} I2C {i2c_hz / 1e3:3.0f} kHz: {b * 1e3:6.3f} ms"
                   f"  -> max rate at 80 % of the period: {0.8 / b:7.0f} Hz")
+    if args.loop:
+        c = loop_counters()
+        keys = ("samples", "guard_accepted", "guard_trips", "late_commands", "steps_without_command", "overruns",
+                "read_p50_us", "read_p99_us", "read_max_us", "latency_p50_us", "latency_p99_us", "latency_max_us")
+        print("\ncontroller + io-bridge (fake plant) on loopback, step-0.05 at 100 Hz:")
+        print("  " + ", ".join(f"{k} {c.get(k, 0)}" for k in keys))
     return 0
 
 
