@@ -311,3 +311,17 @@ def test_continuous_two_chip_configuration_reads_from_the_first_sample():
     r = hw.read(0.0)
     assert (r.p_a, r.p_b) == pytest.approx((1.0e6, 2.0e6), abs=hw.scale_a.sensor_config.pressure_lsb)
     assert hw.bus.transactions - before == 2  # one conversion-register read per chip
+
+
+def test_bridge_settings_refuse_impossible_rates_at_startup(capsys):
+    from eha.services.io_bridge.service import IoBridgeSettings, main
+
+    assert IoBridgeSettings().rate_hz == 100.0 and IoBridgeSettings().hardware == "fake"
+    with pytest.raises(ValidationError, match="1000 Hz leaves 1.000 ms"):
+        IoBridgeSettings(rate_hz=1000)
+    IoBridgeSettings(rate_hz=1000, adc={"model": "ADS1015", "data_rate": 3300, "mode": "continuous",
+                                        "channel_b": {"address": 0x49}})
+    with pytest.raises(ValidationError, match="Extra inputs"):
+        IoBridgeSettings(adc={"speed": 1})
+    assert main(["--set", "rate_hz=1000"]) == 2
+    assert "two ADS1015 chips in continuous mode" in capsys.readouterr().out
