@@ -290,7 +290,7 @@ def service_main(service_cls: type[Service], settings_cls: type[ServiceSettings]
 
             overrides.append(f"zenoh.{name}={json.dumps(getattr(args, name))}")
     try:
-        settings = load_settings(settings_cls, args.config, overrides)
+        settings = load_settings(settings_cls, args.config, overrides, service=service_cls.name)
     except (ValidationError, ValueError, OSError) as exc:
         print(f"invalid settings for {service_cls.name}: {exc}")
         return 2

@@ -85,18 +85,45 @@ def _deep_update(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     return base
 
 
+def known_services() -> set[str]:
+    """Names of the installed services (``eha.services`` packages, ``_`` spelt ``-``)."""
+    import pkgutil
+
+    import eha.services
+
+    return {m.name.replace("_", "-") for m in pkgutil.iter_modules(eha.services.__path__) if m.ispkg}
+
+
+def _service_section(file_data: dict[str, Any], service: str | None) -> dict[str, Any]:
+    """Split off ``[services.<name>]``: only the running service's table applies, on top of the file."""
+    sections = file_data.pop("services", {})
+    if not isinstance(sections, dict):
+        raise ValueError("[services] must be a table of service names")
+    unknown = sorted(set(sections) - known_services())
+    if unknown:
+        raise ValueError(f"[services] names no such service: {', '.join(unknown)}; known: "
+                         f"{', '.join(sorted(known_services()))}")
+    own = sections.get(service, {}) if service else {}
+    return _deep_update(file_data, own)
+
+
 def load_settings(
-    cls: type[S], config_file: Path | None = None, overrides: list[str] | tuple[str, ...] = ()
+    cls: type[S], config_file: Path | None = None, overrides: list[str] | tuple[str, ...] = (),
+    service: str | None = None,
 ) -> S:
     """Build ``cls`` from a TOML file, the ``EHA_*`` environment and ``key=value`` overrides.
 
     The file is the lowest layer above the defaults; the environment overrides
-    it; command-line overrides beat both.
+    it; command-line overrides beat both.  One file can serve several services:
+    its top-level tables apply to all of them, a ``[services.<name>]`` table
+    only to the service ``service`` (``[services.io-bridge]``, ...).  Every key
+    that reaches a service is validated (unknown keys are errors), and so are
+    the names under ``[services]``.
     """
     file_data: dict[str, Any] = {}
     if config_file is not None:
         with open(config_file, "rb") as fh:
-            file_data = tomllib.load(fh)
+            file_data = _service_section(tomllib.load(fh), service)
     cli_data: dict[str, Any] = {}
     for item in overrides:
         path, value = parse_override(item)

@@ -64,6 +64,42 @@ def test_deploy_files_are_valid_settings():
         assert not s.zenoh.multicast_scouting and s.zenoh.connect, f.name
 
 
+def test_deploy_files_are_valid_for_every_service_that_reads_them():
+    from pathlib import Path
+
+    from eha.services.io_bridge.service import IoBridgeSettings
+    from eha.services.simulator.service import SimulatorSettings
+
+    pi = Path(__file__).resolve().parent.parent / "deploy" / "pi.toml"
+    bridge = load_settings(IoBridgeSettings, pi, service="io-bridge")
+    assert bridge.hardware == "pi" and bridge.zenoh.rig == "bench"
+    sim = load_settings(SimulatorSettings, pi, service="simulator")  # the bridge's table is not its business
+    assert sim.zenoh.rig == "bench"
+
+
+def test_service_sections_apply_to_their_service_only(tmp_path):
+    from eha.services.io_bridge.service import IoBridgeSettings
+
+    f = tmp_path / "rig.toml"
+    f.write_text('[zenoh]\nrig = "r1"\n[services.io-bridge]\nrate_hz = 50.0\n[services.io-bridge.zenoh]\nrig = "r2"\n')
+    s = load_settings(IoBridgeSettings, f, ["rate_hz=80"], service="io-bridge")
+    assert s.rate_hz == 80.0 and s.zenoh.rig == "r2"  # section beats the file's top level, --set beats both
+    assert load_settings(ServiceSettings, f, service="controller").zenoh.rig == "r1"
+
+
+def test_unknown_service_section_or_key_is_an_error(tmp_path):
+    from eha.services.io_bridge.service import IoBridgeSettings
+
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[services.io_bridge]\nrate_hz = 50.0\n")
+    with pytest.raises(ValueError, match="no such service"):
+        load_settings(IoBridgeSettings, typo, service="io-bridge")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[services.io-bridge]\nrate = 50.0\n")
+    with pytest.raises(ValueError):
+        load_settings(IoBridgeSettings, bad, service="io-bridge")
+
+
 def test_cpu_affinity_is_applied_to_the_process():
     import os
     import subprocess
