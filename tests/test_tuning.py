@@ -127,12 +127,14 @@ def test_of_cap_turns_a_huge_stable_cost_into_the_penalty():
     assert not s.ok and s.of >= lim.of_cap
 
 
-def test_simulated_objective_penalises_the_box_centre_and_scores_the_thesis_gains():
-    f = SimObjective(ObjectiveConfig())  # dig-and-dump: the centre (Kp = Ki = Kd = 100) overloads it
-    centre = (np.array(LOWER) + np.array(UPPER)) / 2
-    bad = f(centre)
+def test_simulated_objective_penalises_a_chattering_corner_and_scores_the_thesis_gains():
+    f = SimObjective(ObjectiveConfig())  # dig-and-dump: the upper corner chatters between +-6.4 V
+    bad = f(np.array(UPPER, dtype=float))
     good = f(vector_from_params(preset("healthy")))
     assert STEP.limits.of_cap <= bad <= 2 * STEP.limits.of_cap
+    # The box centre (Kp = Ki = Kd = 100) is stable on this plant and scores as an accepted run.
+    centre = f((np.array(LOWER) + np.array(UPPER)) / 2)
+    assert good < centre < STEP.limits.of_cap
     assert 0 < good < 0.1
     # Deterministic for a seed; the leakage target changes the plant.
     assert f(vector_from_params(preset("healthy"))) == good

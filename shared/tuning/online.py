@@ -31,6 +31,7 @@ are the pure functions of :mod:`eha.tuning.objective`.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Any, Callable
@@ -59,7 +60,8 @@ class OnlineSettings(BaseModel):
     command_timeout_s: float = Field(5.0, gt=0.0, description="wait for a command acknowledgement")
     run_timeout_s: float = Field(30.0, gt=0.0, description="wait beyond the profile duration for its end")
     settle_s: float = Field(0.2, ge=0.0, description="pause between experiments")
-    trial_gains: bool = Field(False, description="push candidates as controller-side trials with a lease")
+    trial_gains: bool = Field(True, description="push candidates as controller-side trials with a lease "
+                              "(reverted by the controller if the tuner dies); false: plain gain changes")
     lease_margin_s: float = Field(10.0, gt=0.0, description="trial lease beyond the profile duration")
     retries: int = Field(2, ge=0, description="repeats of an experiment the actuator guard tripped")
     poll_s: float = Field(0.02, gt=0.0, description="interval of the safety check while a run lasts")
@@ -305,7 +307,9 @@ def tune_online(
     the search produced a result, in which case the best gains stay applied.
     ``stop`` (an event) ends the search between or during experiments as
     Ctrl-C does (:class:`KeyboardInterrupt`).  ``x0`` starts the first run
-    there (e.g. the offline result) instead of at the box centre.
+    there (e.g. the offline result) instead of at the box centre.  With
+    ``settings.trial_gains`` and no ``owner``, the candidates' owner is a
+    liveliness token of this process (``alive/tune-<pid>``).
     """
     settings = settings or OnlineSettings()
     if resume is not None:
@@ -314,6 +318,12 @@ def tune_online(
         template = resume.model_copy(update={"restarts": restarts, "max_iter": max_iter})
     else:
         template = initial_result(config, "online", restarts=restarts, max_iter=max_iter, seed=seed)
+    token = None
+    if settings.trial_gains and not owner:
+        # No service owns this search (e.g. `eha tune --mode online`): this process's own
+        # liveliness token is the owner, so the controller reverts a trial if it dies.
+        owner = keys.alive(f"tune-{os.getpid()}")
+        token = session.liveliness().declare_token(owner)
     link = RigLink(session, keys, settings)
     try:
         objective = OnlineObjective(link, template.objective, settings, owner, stop)
@@ -337,3 +347,5 @@ def tune_online(
         return result
     finally:
         link.close()
+        if token is not None:
+            token.undeclare()
