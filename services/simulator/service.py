@@ -204,7 +204,9 @@ class SimulatorService(Service):
                 with self._lock:
                     armed = self.guard.armed and not self.guard.tripped
                     epoch = self._guard_epoch
-                    if armed and not self._answered.wait_for(
+                    # A sample published before (or while) the guard was armed belongs to no
+                    # run: the controller does not answer it, so it must not be waited for.
+                    if armed and k > self._arm_seq and not self._answered.wait_for(
                         lambda: self._last_reply_to >= k or self.stop_event.is_set() or self._guard_epoch != epoch,
                         timeout=self.cfg.lockstep_timeout_s,
                     ):
