@@ -69,11 +69,14 @@ def scenarios(draw, lost=True, long_delays=True):
     runs, k = [], draw(st.integers(0, 30))
     for _ in range(draw(st.integers(1, 3))):
         arm = k
-        length = draw(st.integers(5, 120))
+        length = draw(st.integers(2 * every, 120))  # a run shorter than the state period is not seen
         cmds, last_arrival, j = [], 0, arm
         while j < arm + length:
             j += 1
-            kind = draw(st.sampled_from(["on time"] * 6 + ["late"] + (["lost", "outage"] if lost else [])))
+            # The run's first command arrives in time (else the guard trips before any command:
+            # when exactly is not observable, see CommandJoin).
+            kinds = ["on time"] * 6 + ["late"] + (["lost", "outage"] if lost else [])
+            kind = draw(st.sampled_from(kinds)) if cmds else "on time"
             if kind in ("lost", "outage"):
                 if kind == "outage":  # long enough for the guard's timeout
                     j += draw(st.integers(40, 80))
@@ -81,7 +84,8 @@ def scenarios(draw, lost=True, long_delays=True):
             delay = 0 if kind == "on time" else draw(st.integers(1, 70 if long_delays else 30))
             last_arrival = max(last_arrival, j + delay)
             u = draw(st.floats(-8.0, 8.0, allow_nan=False))
-            y, z = draw(st.sampled_from([(False, False)] * 4 + [(True, False), (False, True), (True, True)]))
+            both = [(True, True)] if cmds else []  # the first one is also valid (accepted)
+            y, z = draw(st.sampled_from([(False, False)] * 4 + [(True, False), (False, True)] + both))
             cmds.append((j, last_arrival, u, y, z))
         end = max(j, last_arrival) + 1  # the run's last command: 0 V, on time (the controller's "done")
         cmds.append((end, end, 0.0, False, False))
@@ -170,6 +174,7 @@ def test_late_command_is_counted_and_the_previous_one_held():
 
 def test_disarmed_output_is_safe_whatever_the_commands():
     j = CommandJoin()
+    j.state(0, 0.0, False, False, False, False)
     for k in range(30):
         j.sample(k, k * DT, DT, 0.1, 1e6, 1e6)
         j.command(k, 3.0, True, False)

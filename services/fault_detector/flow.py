@@ -43,12 +43,14 @@ class FlowMonitor:
         The actuator guard's motor bound (V) and command timeout (s), see :class:`CommandJoin`.
     state_wait : int
         Samples to wait for an ``ActuatorState`` before finalising without it.
+    grace : int
+        Path skew between the command and sensor streams tolerated, samples (:class:`CommandJoin`).
     """
 
     def __init__(self, model: FlowBalanceModel, name: str = "fault-detector", u_limit: float = 6.4,
-                 timeout_s: float = 0.05, state_wait: int = 50) -> None:
+                 timeout_s: float = 0.05, state_wait: int = 50, grace: int = 0) -> None:
         self.model, self.name = model, name
-        self.join = CommandJoin(u_limit, timeout_s, state_wait)
+        self.join = CommandJoin(u_limit, timeout_s, state_wait, grace)
         self.balance = FlowBalance(model.settings)
         self.decision = FlowDecision(model)
         self.dormant = False

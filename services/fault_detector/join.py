@@ -23,7 +23,7 @@ what the simulator / I/O bridge does with them (``services/simulator``,
   before sample ``s``), so it is used as is for that sample.  Between two
   states:
 
-  - inactive at both ends: 0 V;
+  - inactive at both ends: 0 V (before the first state, the earlier end is unknown);
   - active at the later end: the newest eligible command (one answering a
     sample after the last inactive state: arming clears the guard's command,
     a trip or disarm ignores the commands still in flight);
@@ -32,6 +32,9 @@ what the simulator / I/O bridge does with them (``services/simulator``,
     else 0 V.  A disarm in the middle of a run is not seen until the next
     state: at most ``state_every - 1`` samples are then wrong (a run the
     controller ends itself sends 0 V before disarming, which is exact).
+    Not observable either: when a guard armed without any command yet trips
+    (a command that arrives after that trip but before the next state is
+    taken as applied), and a whole run between two states (taken as inactive).
 
 A sample is finalised once a later sample has arrived and a state at or
 after its step has arrived (or ``state_wait`` later samples have, when states
@@ -85,10 +88,15 @@ class CommandJoin:
         The guard's command timeout, s (``GuardSettings.timeout_s``).
     state_wait : int
         Later samples after which a sample is finalised without a guard state.
+    grace : int
+        Path skew tolerated, in samples: the command for ``k`` counts as applied
+        if it reaches the detector before sample ``k + 1 + grace`` (0: the
+        actuator's own rule, exact when the detector sees the actuator's order).
     """
 
-    def __init__(self, u_limit: float = 6.4, timeout_s: float = 0.05, state_wait: int = 50) -> None:
+    def __init__(self, u_limit: float = 6.4, timeout_s: float = 0.05, state_wait: int = 50, grace: int = 0) -> None:
         self.u_limit, self.timeout_s, self.state_wait = float(u_limit), float(timeout_s), int(state_wait)
+        self.grace = int(grace)
         self.counters: Counter[str] = Counter()
         self.reset()
 
@@ -113,7 +121,7 @@ class CommandJoin:
             self.counters["stale_samples"] += 1
             return False
         for row in self._pending:
-            if not row[7]:
+            if not row[7] and row[0] + self.grace < seq:
                 # Its step has been taken: the commands received by now decide it.
                 row[6], row[7] = self._newest_command(row[0]), True
         self._pending.append([seq, t, dt, x, p_a, p_b, None, False])
@@ -126,7 +134,7 @@ class CommandJoin:
         if sol_y and sol_z:
             self.counters["rejected_commands"] += 1
             return
-        if self._newest is not None and reply_to < self._newest:
+        if self._newest is not None and reply_to + self.grace < self._newest:
             self.counters["late_commands"] += 1
         u = float(min(max(u, -self.u_limit), self.u_limit))
         i = bisect_right(self._cmd_keys, reply_to)
@@ -194,7 +202,7 @@ class CommandJoin:
 
     def _resolve(self, seq, t, cand, before, after):
         """Guard output over sample ``seq`` from the commands and the states around it."""
-        if after is not None and not after[1] and (before is None or not before[1]):
+        if after is not None and not after[1] and before is not None and not before[1]:
             return SAFE
         if self._trip is not None:
             # A trip latches until the guard is re-armed: a state says it is active again, or,

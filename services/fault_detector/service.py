@@ -45,7 +45,6 @@ from __future__ import annotations
 import logging
 import threading
 from pathlib import Path
-from collections import deque
 from typing import Any, Literal
 
 import numpy as np
@@ -91,6 +90,8 @@ class FaultDetectorSettings(ServiceSettings):
         default_factory=GuardSettings, description="flow_balance: the actuator guard's u_limit and timeout_s")
     state_wait: int = Field(default=50, ge=1, description="flow_balance: samples to wait for the "
                             "actuator/state of a sample's step before joining without it")
+    command_grace: int = Field(default=0, ge=0, description="flow_balance: the command for sample k counts "
+                               "as applied if it arrives before sample k + 1 + command_grace")
     input: Literal["denoised", "raw"] = Field(
         default="denoised", description="fractal: sensor/denoised from the denoiser, or sensor/raw denoised here")
     calibration: str = Field(default="", description="fractal: DoF calibration JSON (empty: packaged simulated rig)")
@@ -119,9 +120,7 @@ class FaultDetectorService(Service):
         if settings.method == "flow_balance":
             self.flow_model = load_flow_model(settings.flow_calibration)
             self.monitor = FlowMonitor(self.flow_model, name, settings.guard.u_limit, settings.guard.timeout_s,
-                                       settings.state_wait)
-            # Arrival-ordered (key, payload) of the three inputs: the callbacks only append.
-            self._inbox: deque[tuple[str, bytes]] = deque()
+                                       settings.state_wait, settings.command_grace)
             return
         self.model = load_model(settings.calibration)
         self.monitor = FaultMonitor(self.model, settings.input, name, settings.max_bridge)
@@ -140,27 +139,28 @@ class FaultDetectorService(Service):
 
     # -- flow balance -------------------------------------------------------------------
     def _setup_flow(self) -> None:
-        keys = self.keys
-        for key in (keys.sensor_raw, keys.actuator_command, keys.actuator_state):
-            self._declared.append(self.session.declare_subscriber(key, self._enqueue(key)))
+        import zenoh
+
+        # One subscriber for the rig's streams, one FIFO filled by the transport without
+        # the GIL: the join needs the order of arrival across the three keys, and
+        # per-key Python callbacks reorder it whenever they wait for the GIL.
+        self._wanted = {self.keys.sensor_raw, self.keys.actuator_command, self.keys.actuator_state}
+        # Every data stream of the rig is eha/<rig>/<domain>/<signal> (eha.keys); the others are dropped.
+        pattern = self.keys.sensor_raw.rsplit("/", 2)[0] + "/*/*"
+        self._sub = self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(self.cfg.queue_size))
+        self._declared.append(self._sub)
         self.start_worker(self._work_flow, "worker")
-
-    def _enqueue(self, key: str):
-        inbox, cap = self._inbox, self.cfg.queue_size
-
-        def on_sample(sample) -> None:
-            if len(inbox) >= cap:
-                self.count("queue_overflow")
-                return
-            inbox.append((key, sample.payload.to_bytes()))  # deque.append is atomic under the GIL
-
-        return on_sample
 
     def _work_flow(self) -> None:
         while not self.stop_event.wait(self.cfg.batch_s):
             items = []
-            while self._inbox and len(items) < 8192:
-                items.append(self._inbox.popleft())
+            while len(items) < 8192:
+                sample = self._sub.try_recv()
+                if sample is None:
+                    break
+                key = str(sample.key_expr)
+                if key in self._wanted:
+                    items.append((key, sample.payload.to_bytes()))
             if not items:
                 continue
             try:

@@ -1,4 +1,8 @@
-"""The fault-detector service as a real process: samples published here, DoF statuses back."""
+"""The fault-detector service as a real process.
+
+Fractal method: samples published here, DoF statuses back.  Flow balance: the
+simulator and the controller close the loop, the detector listens.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,8 @@ from eha.client import request, service_status
 from eha.codec import encode
 from eha.detection.calibration import calibrate
 from eha.detection.dof import degree_of_fault_trajectory, thesis_lab_rig
-from eha.messages import DenoisedSample, FaultStatus, SensorSample
+from eha.detection.flow_balance import FlowDecision, default_model, flow_blocks, flow_estimates
+from eha.messages import ActuatorCommand, ControlStatus, DenoisedSample, FaultStatus, SensorSample
 
 pytestmark = pytest.mark.integration
 
@@ -43,7 +48,7 @@ def model():
 def det(rig, model, tmp_path_factory):
     path = tmp_path_factory.mktemp("cal") / "cal.json"
     path.write_text(model.model_dump_json())
-    rig.start("fault-detector", f"calibration={path}", "batch_s=0.005")
+    rig.start("fault-detector", "method=fractal", f"calibration={path}", "batch_s=0.005")
     return rig
 
 
@@ -88,6 +93,7 @@ def test_dof_statuses_equal_the_batch_decision_and_detect_the_fault(det, model):
     # Every fractal point of the batch decision was published with the same DoF.
     for t, dof, comps in zip(want.t, want.dof, want.components):
         m = by_t[round(t, 6)]
+        assert m.method == "fractal"
         np.testing.assert_allclose([m.dof, m.dof_sigma, m.dof_l, m.dof_4], [dof, *comps], rtol=1e-9, atol=1e-12)
     onset = 4000 * DT
     before = [m for m in got if m.t < onset]
@@ -149,7 +155,7 @@ def test_raw_input_is_conditioned_by_the_service(det, model, tmp_path):
     rig.stop("fault-detector")
     path = tmp_path / "cal.json"
     path.write_text(model.model_dump_json())
-    rig.start("fault-detector", f"calibration={path}", "input=raw", "instance=fd-raw", wait=False)
+    rig.start("fault-detector", "method=fractal", f"calibration={path}", "input=raw", "instance=fd-raw", wait=False)
     deadline = time.monotonic() + 120.0
     while "fd-raw" not in rig.alive():
         assert time.monotonic() < deadline and rig.procs["fault-detector"].poll() is None
@@ -165,3 +171,103 @@ def test_raw_input_is_conditioned_by_the_service(det, model, tmp_path):
         col.close()
     raw = [m for m in got if m.source == "fd-raw"]
     assert not any(m.detected for m in raw if m.t < 3.0)
+
+
+def test_flow_balance_detects_a_leak_injected_into_the_closed_loop(det):
+    # Last in the module: the simulated rig on sensor/raw replaces the synthetic streams.
+    rig = det
+    if "fault-detector" in rig.procs:
+        rig.stop("fault-detector")
+    rig.start("simulator", "timing=lockstep", "seed=4")
+    rig.start("controller")
+    # Recording starts before the detector: the batch comparison needs what it saw from its start.
+    raw = rig.collect(rig.keys.sensor_raw, SensorSample)
+    cmds = rig.collect(rig.keys.actuator_command, ActuatorCommand)
+    dof = rig.collect(rig.keys.fault_dof, FaultStatus)
+    status = rig.collect(rig.keys.control_status, ControlStatus)
+    try:
+        # Lock-step applies every command to its own sample: a path skew of a few samples between
+        # the command and sensor streams is tolerated (command_grace, docs/services.md).
+        rig.start("fault-detector", "method=flow_balance", "instance=fd-flow", "batch_s=0.01", "command_grace=5",
+                  wait=False)
+        rig.wait_alive("fd-flow", rig.procs["fault-detector"])
+        assert request(rig.session, rig.keys.command("sim", "load"), {"mass": 163.0}).ok
+        ack = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump*2"}, timeout=5.0)
+        assert ack.ok, ack.message
+        # Healthy until the window has been full for a while, then 7 L/min at 3 MPa.
+        ready = dof.wait_for(lambda xs: sum(m.source == "fd-flow" and "leak_lpm" in m.indicators
+                                            for m in xs) >= 4, 40.0)
+        t_ready = [m.t for m in ready if m.source == "fd-flow" and "leak_lpm" in m.indicators][0]
+        status.wait_for(lambda xs: xs and xs[-1].t >= t_ready + 2.0, 20.0)
+        fault = request(rig.session, rig.keys.command("sim", "fault"), {"kind": "leakage", "lpm": 7.0, "dp_pa": 3e6})
+        assert fault.ok
+        t_fault = status.snapshot()[-1].t
+
+        def hit(m):
+            return (m.source == "fd-flow" and m.fault_type == "internal_leakage"
+                    and abs(m.indicators["leak_lpm"] - 7.0) <= 1.4 and abs(m.dof - 0.8) <= 0.25)
+
+        got = dof.wait_for(lambda xs: any(m.source == "fd-flow" and m.t > t_fault + 15.5 for m in xs)
+                           or any(hit(m) for m in xs), 40.0)
+    finally:
+        request(rig.session, rig.keys.command("control", "stop"), {})
+        for c in (raw, cmds, dof, status):
+            c.close()
+    flow = [m for m in got if m.source == "fd-flow" and not m.dormant]
+    assert all(m.method == "flow_balance" and m.dof_sigma == m.dof_l == m.dof_4 == 0.0 for m in flow)
+    healthy = [m for m in flow if m.t < t_fault]
+    assert healthy and not any(m.detected for m in healthy)
+    assert any("leak_lpm" in m.indicators and abs(m.indicators["leak_lpm"]) < 0.5 for m in healthy)
+    hits = [m for m in flow if hit(m)]
+    assert hits and hits[0].t <= t_fault + 15.0, [(m.t, m.fault_type, m.indicators) for m in flow[-12:]]
+    assert hits[0].detected and hits[0].dof == pytest.approx(float(default_model().dof(hits[0].indicators["leak_lpm"])))
+    c = counters_of(rig, "fd-flow")
+    assert c["join_exact_from_state"] > 0
+    # The join's answer equals the guard output the simulator reported (every 10th sample).
+    assert c.get("join_state_mismatch", 0) <= 0.02 * c["join_exact_from_state"]
+    if c.get("sequence_gaps", 0) == 0:
+        assert_equals_batch(flow, raw.snapshot(), cmds.snapshot())
+
+
+def counters_of(rig, instance):
+    return next(s.counters for s in service_status(rig.session, rig.keys) if s.instance == instance)
+
+
+def assert_equals_batch(flow, samples, commands):
+    """Published estimates = the batch flow balance of the same samples, where all were recorded.
+
+    In lock-step every armed step applies the command answering its sample; the
+    guard's output is 0 V otherwise.  The test session may lose a few messages
+    under load (and the detector too, a restart): then the comparison is not
+    possible and only the checks above stand (the unit tests compare streaming
+    and batch exactly).
+    """
+    model = default_model()
+    t_start = flow[0].window_t0
+    xs = [m for m in samples if m.t >= t_start - 1e-9]
+    seq = np.array([m.seq for m in xs])
+    by_reply = {c.reply_to: c for c in commands}
+    replies = sorted(by_reply)
+    complete = (seq.size and abs(xs[0].t - t_start) < 1e-9 and np.all(np.diff(seq) == 1) and replies
+                and len(replies) == replies[-1] - replies[0] + 1)
+    if not complete:
+        return
+    safe = ActuatorCommand(source="-", seq=0, t=0.0, u=0.0)
+    cmd = [by_reply.get(k, safe) for k in seq]
+    cols = ([c.u for c in cmd], [c.sol_y for c in cmd], [c.sol_z for c in cmd],
+            [m.x for m in xs], [m.p_a for m in xs], [m.p_b for m in xs])
+    est = flow_estimates(flow_blocks(*cols, xs[0].dt, model.settings, t0=xs[0].t), model.settings)
+    dec = FlowDecision(model).run(est)
+    by_t = {round(e.t, 6): (e, d) for e, d in zip(est, dec)}
+    compared = 0
+    for m in flow:
+        if round(m.t, 6) not in by_t:
+            continue
+        e, d = by_t[round(m.t, 6)]
+        # Equal up to the few samples whose command reached the detector out of order.
+        assert (m.detected, m.fault_type) == (d.detected, d.fault_type)
+        assert m.dof == pytest.approx(d.dof, abs=0.01)
+        if e.ready:
+            assert m.indicators["leak_lpm"] == pytest.approx(e.leak_lpm, abs=0.02)
+        compared += 1
+    assert compared >= len(flow) - 2
