@@ -13,7 +13,8 @@ from eha.detection.simrig import flow_record, simulate
 from eha.safety import CommandGuard, GuardSettings
 from eha.services.fault_detector.flow import FlowMonitor
 from eha.services.fault_detector.join import CommandJoin
-from eha.services.fault_detector.service import FaultDetectorSettings
+from eha.keys import Keys
+from eha.services.fault_detector.service import FaultDetectorSettings, flow_inputs
 
 DT = 1e-3
 
@@ -298,3 +299,15 @@ def test_settings_default_to_the_flow_balance():
     assert s.method == "flow_balance" and s.flow_calibration == ""
     with pytest.raises(ValueError):
         FaultDetectorSettings(method="kalman")
+
+
+def test_the_flow_subscription_matches_exactly_its_three_keys():
+    import zenoh
+
+    keys = Keys("bench2")
+    pattern = zenoh.KeyExpr(flow_inputs(keys))
+    streams = [name for name, v in vars(Keys).items() if isinstance(v, property)]
+    matched = {name for name in streams if pattern.intersects(zenoh.KeyExpr(getattr(keys, name)))}
+    assert matched == {"sensor_raw", "actuator_command", "actuator_state"}
+    for other in (keys.command("actuator", "arm"), keys.status("simulator"), keys.alive("simulator")):
+        assert not pattern.intersects(zenoh.KeyExpr(other))

@@ -80,6 +80,18 @@ def load_flow_model(path: str) -> FlowBalanceModel:
     return default_model()
 
 
+def flow_inputs(keys) -> str:
+    """One key expression for ``sensor/raw``, ``actuator/command`` and ``actuator/state``.
+
+    ``eha/<rig>/$*or/$*a$*``: domains ending in "or" (sensor, actuator), signals
+    containing an "a" (raw, command, state; not denoised).  It keeps the
+    1 kHz streams the join does not need (``sensor/denoised``,
+    ``control/status``) out of the channel; a test checks it against every
+    data key of :class:`eha.keys.Keys`, and the worker filters by key anyway.
+    """
+    return keys.sensor_raw.rsplit("/", 2)[0] + "/$*or/$*a$*"
+
+
 class FaultDetectorSettings(ServiceSettings):
     method: Literal["flow_balance", "fractal"] = Field(
         default="flow_balance", description="flow_balance: closed-chamber volume balance (sensor/raw + "
@@ -145,9 +157,8 @@ class FaultDetectorService(Service):
         # the GIL: the join needs the order of arrival across the three keys, and
         # per-key Python callbacks reorder it whenever they wait for the GIL.
         self._wanted = {self.keys.sensor_raw, self.keys.actuator_command, self.keys.actuator_state}
-        # Every data stream of the rig is eha/<rig>/<domain>/<signal> (eha.keys); the others are dropped.
-        pattern = self.keys.sensor_raw.rsplit("/", 2)[0] + "/*/*"
-        self._sub = self.session.declare_subscriber(pattern, zenoh.handlers.FifoChannel(self.cfg.queue_size))
+        self._sub = self.session.declare_subscriber(flow_inputs(self.keys),
+                                                    zenoh.handlers.FifoChannel(self.cfg.queue_size))
         self._declared.append(self._sub)
         self.start_worker(self._work_flow, "worker")
 
