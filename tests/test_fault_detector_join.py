@@ -151,6 +151,35 @@ def test_without_states_the_guard_timeout_is_replayed(case):
     np.testing.assert_array_equal(rows.sol_y, want[:, 1].astype(bool))
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 8), st.data())
+def test_command_grace_absorbs_a_path_skew_of_that_many_samples(grace, data):
+    # Lock-step-like: the actuator applies every command to its own sample; the detector
+    # receives each command up to `grace` samples late (in order).
+    cmds = [(j, j, data.draw(st.floats(-6.0, 6.0, allow_nan=False)), False, j % 40 < 20) for j in range(6, 300)]
+    cmds.append((300, 300, 0.0, False, False))  # the controller's "done", then the disarm
+    events, applied = actuator_timeline(340, [(5, cmds, 301)], 10)
+    moved, last, out = [], 0, []
+    for e in events:
+        if e[0] == "command":
+            last = max(last, e[1] + data.draw(st.integers(0, grace)))
+            moved.append((last, e))
+    i = 0
+    for e in events:
+        if e[0] == "command":
+            continue
+        out.append(e)
+        if e[0] == "sample":
+            while i < len(moved) and moved[i][0] <= e[1]:
+                out.append(moved[i][1])
+                i += 1
+    rows = feed(CommandJoin(grace=grace), out)
+    want = np.array(applied[:len(rows)], dtype=object)
+    assert len(rows) >= 340 - 1 - 50
+    np.testing.assert_array_equal(rows.u, want[:, 0].astype(float))
+    np.testing.assert_array_equal(rows.sol_z, want[:, 2].astype(bool))
+
+
 def test_late_command_is_counted_and_the_previous_one_held():
     j = CommandJoin()
     j.state(0, 0.0, False, False, True, False)

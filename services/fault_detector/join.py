@@ -14,7 +14,8 @@ what the simulator / I/O bridge does with them (``services/simulator``,
   one with ``reply_to <= k`` (commands of one controller arrive in order).
   A command for ``k`` that reaches the detector after sample ``k + 1`` is
   *late* (counted), exactly as the simulator counts it: the previous command
-  was held for ``k``;
+  was held for ``k`` (with ``grace``, after sample ``k + 1 + grace``: a
+  tolerated skew between the command and sensor paths);
 * a command with both solenoids energised is rejected by the guard and is
   ignored here; the motor voltage is clamped to ``u_limit``;
 * disarmed or tripped, the output is 0 V with both solenoids off.  The guard
