@@ -209,11 +209,22 @@ def test_flow_balance_detects_a_leak_injected_into_the_closed_loop(det):
 
         got = dof.wait_for(lambda xs: any(m.source == "fd-flow" and m.t > t_fault + 15.5 for m in xs)
                            or any(hit(m) for m in xs), 40.0)
+        # Dormant holds the status of that moment; activate restarts on new samples.
+        ack = request(rig.session, rig.keys.command("fault", "dormant"), {})
+        assert ack.ok and ack.state["dormant"] and ack.state["method"] == "flow_balance"
+        held = dof.wait_for(lambda xs: any(m.source == "fd-flow" and m.dormant for m in xs), 5.0)
+        last_live = [m for m in held if m.source == "fd-flow" and not m.dormant][-1]
+        assert [m for m in held if m.dormant][0].dof == last_live.dof
+        ack = request(rig.session, rig.keys.command("fault", "activate"), {})
+        assert ack.ok and not ack.state["dormant"]
+        fresh = dof.wait_for(lambda xs: any(m.source == "fd-flow" and not m.dormant and m.t > last_live.t + 1.0
+                                            for m in xs), 10.0)
+        assert [m for m in fresh if m.t > last_live.t + 1.0 and not m.dormant][0].window_t0 > last_live.t
     finally:
         request(rig.session, rig.keys.command("control", "stop"), {})
         for c in (raw, cmds, dof, status):
             c.close()
-    flow = [m for m in got if m.source == "fd-flow" and not m.dormant]
+    flow = [m for m in got if m.source == "fd-flow" and not m.dormant and m.t <= last_live.t]
     assert all(m.method == "flow_balance" and m.dof_sigma == m.dof_l == m.dof_4 == 0.0 for m in flow)
     healthy = [m for m in flow if m.t < t_fault]
     assert healthy and not any(m.detected for m in healthy)
