@@ -30,9 +30,10 @@ leak is reported as the flow it would pass at ``dp_ref`` (3 MPa: the unit of
 the simulator's ``leakage_lpm`` fault), in L/min.
 
 A block is used only where the equation holds: the solenoid of the open port
-has not changed for ``settle_s`` (the valve lag), the closed chamber is above
-the charge pressure by ``p_margin`` (its make-up check valve is shut) and
-below the relief pressure by ``p_margin``, and the motor-lag state has
+has not changed for ``settle_s`` (the valve lag), the closed chamber stays
+``p_margin`` above the cracking level of its make-up check valve
+(``p_charge - dp_check``: the valve is shut) and ``p_margin`` below the
+relief pressure (both on a ``p_smooth_s`` moving average), and the motor-lag state has
 converged since the last restart (``warmup_s``).
 
 References
@@ -104,7 +105,11 @@ class FlowBalanceSettings(BaseModel):
     min_rows: PositiveInt = Field(6, description="valid equations needed for an estimate")
     settle_s: float = Field(0.15, ge=0, description="valve settling after a solenoid change, s")
     warmup_s: float = Field(2.0, ge=0, description="motor-lag convergence after a restart, s")
-    p_margin: float = Field(0.1e6, ge=0, description="distance of the closed chamber from charge/relief, Pa")
+    dp_check: float = Field(35e3, ge=0, description="cracking pressure of the make-up check valves, Pa")
+    p_margin: float = Field(
+        0.05e6, ge=0, description="distance of the closed chamber from check-valve cracking and from relief, Pa")
+    p_smooth_s: float = Field(
+        0.025, ge=0, description="moving average of the pressure before its block minimum/maximum is taken, s")
     beta_prior: float = Field(
         0.05, ge=0,
         description="weight of the nominal bulk modulus in the fit, as a share of the pressure excitation")
@@ -114,7 +119,8 @@ class FlowBalanceSettings(BaseModel):
         """Settings with the plate data of a :class:`~eha.plant.PlantParams`."""
         plate = dict(V_d=params.V_d, K_m=params.K_m, tau_m=params.tau_m, A_a=params.A_a, A_b=params.A_b,
                      V_oa=params.V_oa, V_ob=params.V_ob, beta_nominal=params.beta_e,
-                     p_charge=params.p_charge, p_relief=params.p_relief, dp_smooth=params.dp_smooth)
+                     p_charge=params.p_charge, p_relief=params.p_relief, dp_smooth=params.dp_smooth,
+                     dp_check=params.dp_check)
         return cls(**{**plate, **overrides})
 
     def block_samples(self, dt: float) -> int:
@@ -262,6 +268,12 @@ def _motor_volume_terms(u, dt, st: FlowBalanceSettings, omega0=0.0):
     return dt * w_ss + (omega - w_ss) * st.tau_m * (1.0 - a), (after[-1] if w_ss.size else omega0)
 
 
+def _within(p, lo, hi, smooth_s, dt):
+    w = min(p.size, max(1, int(round(smooth_s / dt))))
+    m = np.convolve(p, np.full(w, 1.0 / w), mode="valid") if w > 1 else p
+    return bool(lo <= m.min() and m.max() <= hi)
+
+
 def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z, since_start):
     """The two equations of the block of samples ``i0 .. i0 + n`` (arrays indexed from 0)."""
     i1 = i0 + n
@@ -274,9 +286,12 @@ def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z,
     a_ok = (not sol_z[i0:i1].any()) and since_z * dt >= settle
     b_ok = (not sol_y[i0:i1].any()) and since_y * dt >= settle
     warm = since_start * dt >= st.warmup_s - 1e-12
-    lo, hi = st.p_charge + st.p_margin, st.p_relief - st.p_margin
-    a_ok = a_ok and warm and lo <= p_a[i0:i1 + 1].min() and p_a[i0:i1 + 1].max() <= hi
-    b_ok = b_ok and warm and lo <= p_b[i0:i1 + 1].min() and p_b[i0:i1 + 1].max() <= hi
+    # The closed chamber's make-up check valve is shut while its pressure is above
+    # p_charge - dp_check; the raw minimum of noisy samples would understate it, so the
+    # bounds apply to a short moving average within the block.
+    lo, hi = st.p_charge - st.dp_check + st.p_margin, st.p_relief - st.p_margin
+    a_ok = a_ok and warm and _within(p_a[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
+    b_ok = b_ok and warm and _within(p_b[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
     y = ((v_pumped - st.A_a * dx) / T, (v_pumped - st.A_b * dx) / T)
     c = ((st.V_oa + st.A_a * xm) * (p_a[i1] - p_a[i0]) / T, -(st.V_ob - st.A_b * xm) * (p_b[i1] - p_b[i0]) / T)
     return y, s, c, a_ok, b_ok
