@@ -14,7 +14,8 @@ seeds.
 * ``--mismatch``: the detector's plate data off by the stated amount (the lab
   calibrates with the same wrong data), 1.2 and 7 L/min at 163 kg.
 
-Usage: ``python tools/validate_flow_balance.py [--healthy-hours 1] [--mismatch]`` (about 1 min).
+Usage: ``python tools/validate_flow_balance.py [--healthy-hours 1] [--mismatch] [--loads 163 367]``
+(about 1 min).
 """
 
 from __future__ import annotations
@@ -57,13 +58,13 @@ def healthy(model, hours):
     return det
 
 
-def experiment(model):
+def experiment(model, loads=(163.0, 367.0)):
     print(f"\nthesis experiment: healthy {ONSET:g} s, then the fault for {FAULT_S:g} s; seeds 10, 11 "
           "(medians over the fault window, mean of the seeds)\n")
     print("| load kg | fault | detected (right type) | first detection s | leak estimate L/min | DoF | "
           "bulk modulus MPa | false before onset |")
     print("|---|---|---|---|---|---|---|---|")
-    for load in (163.0, 367.0):
+    for load in loads:
         for label, kind, value in CASES:
             right = "internal_leakage" if kind == "leakage_lpm" else "bulk_modulus"
             share, first, leak, dof, beta, before = [], [], [], [], [], 0
@@ -111,13 +112,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--healthy-hours", type=float, default=1.0)
     ap.add_argument("--mismatch", action="store_true", help="also the plate-data sensitivity table")
+    ap.add_argument("--loads", nargs="+", type=float, default=[163.0, 367.0],
+                    help="loads of the thesis experiment, kg (the thesis: 163 and 367)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     model = default_model()
     print(f"calibration: {model.source}\nthreshold {model.threshold_lpm:.3f} L/min, bulk-modulus band "
           f"{model.beta_band[0] / 1e6:.0f}-{model.beta_band[1] / 1e6:.0f} MPa\n")
     healthy(model, args.healthy_hours)
-    experiment(model)
+    experiment(model, args.loads)
     if args.mismatch:
         mismatch()
     print(f"\n({time.perf_counter() - t0:.0f} s)")
