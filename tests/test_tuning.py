@@ -262,7 +262,7 @@ class FakeLink:
         return self.trip_log[since:]
 
 
-FAST = OnlineSettings(settle_s=0.0, poll_s=0.001)
+FAST = OnlineSettings(settle_s=0.0, poll_s=0.001, trial_gains=False)  # plain gains; trials: test below
 RETURNING = ObjectiveConfig(profile="dig-and-dump")
 
 
@@ -311,3 +311,8 @@ def test_online_refuses_a_profile_that_drifts_and_a_trial_lease_is_sent():
                     ).experiment(preset("healthy"))
     args = link.commands[0][1]
     assert args["trial"] is True and args["owner"] == "eha/x/alive/tuner" and args["lease_s"] > 18.0
+
+
+def test_trial_gains_without_an_owner_are_refused():
+    with pytest.raises(ValueError, match="owner"):
+        OnlineObjective(FakeLink(None), RETURNING, FAST.model_copy(update={"trial_gains": True}))

@@ -152,6 +152,8 @@ class OnlineObjective:
         self.stop = stop or threading.Event()
         self.scores: list[Score] = []
         self.running = False
+        if settings.trial_gains and not owner:
+            raise ValueError("trial gains need an owner (a liveliness key the controller can watch)")
         profile = resolve_profile(config.profile)
         self.duration = float(profile.duration)
         travel = net_displacement(profile, config.rate_hz)
