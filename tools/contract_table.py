@@ -27,7 +27,7 @@ PUBLISHERS = {
     "actuator_state": ("io-bridge or simulator", "loop rate / `state_every` (100 Hz default)"),
     "control_status": ("controller", "loop rate while engaged, else every `status_every` samples"),
     "joystick": ("joystick (HSC) or a virtual joystick", "operator input rate"),
-    "fault_dof": ("fault-detector", "every new fractal-dimension point (512 samples) and d4 update"),
+    "fault_dof": ("fault-detector", "flow balance (default): every 0.5 s block; fractal: every fractal point (512 samples) and d4 update (16)"),
     "sim_truth": ("simulator", "loop rate / `truth_every`"),
 }
 
