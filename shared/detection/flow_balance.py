@@ -268,6 +268,11 @@ def _motor_volume_terms(u, dt, st: FlowBalanceSettings, omega0=0.0):
     return dt * w_ss + (omega - w_ss) * st.tau_m * (1.0 - a), (after[-1] if w_ss.size else omega0)
 
 
+def _since(i0, last_change):
+    """Samples from a solenoid's last change (index ``last_change``; 0: never changed) to ``i0``."""
+    return i0 - last_change if last_change > 0 else i0 + 10 ** 9
+
+
 def _within(p, lo, hi, smooth_s, dt):
     w = min(p.size, max(1, int(round(smooth_s / dt))))
     m = np.convolve(p, np.full(w, 1.0 / w), mode="valid") if w > 1 else p
@@ -352,20 +357,16 @@ def flow_blocks(u, sol_y, sol_z, x, p_a, p_b, dt, settings=FlowBalanceSettings()
     n = st.block_samples(dt)
     nb = (u.size - 1) // n
     vol, _ = _motor_volume_terms(u, dt, st)
-    # samples since the last change of each solenoid, at each block start
+    # index of the last change of each solenoid at every sample (0: none yet)
     idx = np.arange(u.size)
     last_y = np.maximum.accumulate(np.where(np.r_[True, sol_y[1:] != sol_y[:-1]], idx, 0))
     last_z = np.maximum.accumulate(np.where(np.r_[True, sol_z[1:] != sol_z[:-1]], idx, 0))
-    ys, ss, cs, ao, bo, ts = [], [], [], [], [], []
-    for j in range(nb):
-        i0 = j * n
-        since_y = i0 - last_y[i0] if last_y[i0] > 0 else i0 + 10 ** 9
-        since_z = i0 - last_z[i0] if last_z[i0] > 0 else i0 + 10 ** 9
-        y, s, c, a_ok, b_ok = _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z, i0)
-        ys.append(y), ss.append(s), cs.append(c), ao.append(a_ok), bo.append(b_ok), ts.append(t0 + (i0 + n) * dt)
-    as2 = lambda v: np.asarray(v, dtype=np.float64).reshape(-1, 2)  # noqa: E731
-    return FlowBlocks(t=np.asarray(ts), y=as2(ys), s=np.asarray(ss, dtype=np.float64), c=as2(cs),
-                      a_ok=np.asarray(ao, dtype=bool), b_ok=np.asarray(bo, dtype=bool))
+    rows = [_block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st,
+                        _since(i0, last_y[i0]), _since(i0, last_z[i0]), i0) for i0 in range(0, nb * n, n)]
+    y, s, c, a_ok, b_ok = (list(col) for col in zip(*rows)) if rows else ([], [], [], [], [])
+    return FlowBlocks(t=t0 + (np.arange(nb) + 1) * n * dt, y=np.asarray(y, dtype=np.float64).reshape(-1, 2),
+                      s=np.asarray(s, dtype=np.float64), c=np.asarray(c, dtype=np.float64).reshape(-1, 2),
+                      a_ok=np.asarray(a_ok, dtype=bool), b_ok=np.asarray(b_ok, dtype=bool))
 
 
 def flow_estimates(blocks: FlowBlocks, settings=FlowBalanceSettings()) -> list[FlowEstimate]:
@@ -440,10 +441,8 @@ class FlowBalance:
         while len(b["x"]) >= n + 1:
             a = {k: np.asarray(v[:n + 1]) for k, v in b.items()}
             i0 = self._index
-            since_y = i0 - a["chg_y"][0] if a["chg_y"][0] > 0 else i0 + 10 ** 9
-            since_z = i0 - a["chg_z"][0] if a["chg_z"][0] > 0 else i0 + 10 ** 9
             row = _block_rows(a["vol"], a["x"], a["p_a"], a["p_b"], a["y"], a["z"], 0, n, dt, st,
-                              since_y, since_z, i0)
+                              _since(i0, a["chg_y"][0]), _since(i0, a["chg_z"][0]), i0)
             self._rows.append(row)
             self._blocks += 1
             for v in b.values():
