@@ -53,7 +53,7 @@ class Rig:
         return ["--hub", self.hub_endpoint, "--rig", self.keys.rig]
 
     def start(self, name: str, *overrides: str, wait: bool = True) -> subprocess.Popen:
-        module = {"fault-detector": "fault_detector"}.get(name, name)
+        module = name.replace("-", "_")  # service name -> package (fault-detector, io-bridge)
         args = [sys.executable, "-m", f"eha.services.{module}", "--connect", self.hub_endpoint,
                 "--rig", self.keys.rig]
         for item in overrides:

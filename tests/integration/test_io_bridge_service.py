@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 import threading
 import time
 
@@ -22,16 +21,9 @@ U = 2.0
 
 
 def start_bridge(rig, *overrides: str) -> subprocess.Popen:
-    """Start ``python -m eha.services.io_bridge`` like the harness starts the other services."""
+    """Start the bridge on the harness, after stopping what a failed test may have left."""
     stop_leftovers(rig)
-    args = [sys.executable, "-m", "eha.services.io_bridge", "--connect", rig.hub_endpoint, "--rig", rig.keys.rig]
-    for item in overrides:
-        args += ["--set", item]
-    with open(rig.log_dir / f"{NAME}.log", "ab") as log:
-        proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    rig.procs[NAME] = proc
-    rig.wait_alive(NAME, proc)
-    return proc
+    return rig.start(NAME, *overrides)
 
 
 def stop_leftovers(rig) -> None:
