@@ -165,6 +165,12 @@ def test_packaged_calibration_loads():
     assert FlowBalanceModel.model_validate_json(copy.read_text()) == m
 
 
+def test_default_plate_data_are_the_simulated_rig():
+    from eha.plant import PlantParams
+
+    assert FlowBalanceSettings() == FlowBalanceSettings.from_plant(PlantParams())
+
+
 def test_settings_refuse_unknown_keys():
     with pytest.raises(ValueError):
         FlowBalanceSettings(block=0.5)

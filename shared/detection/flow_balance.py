@@ -54,6 +54,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, model_validator
 from scipy.signal import lfilter
 
+from eha.plant.params import PSI
+
 __all__ = [
     "FlowBalanceSettings",
     "FlowBalanceModel",
@@ -96,7 +98,7 @@ class FlowBalanceSettings(BaseModel):
     V_oa: PositiveFloat = Field(1.29e-3, description="cap-side volume at x = 0, m^3")
     V_ob: PositiveFloat = Field(1.094e-3, description="rod-side volume at x = 0, m^3")
     beta_nominal: PositiveFloat = Field(689e6, description="healthy effective bulk modulus, Pa")
-    p_charge: PositiveFloat = Field(0.5516e6, description="charge pressure, Pa")
+    p_charge: PositiveFloat = Field(80.0 * PSI, description="charge pressure, Pa (80 psi)")
     p_relief: PositiveFloat = Field(6.7e6, description="relief pressure, Pa")
     dp_smooth: PositiveFloat = Field(2e4, description="smoothing of ssqrt near 0 (eq 14), Pa")
     dp_ref: PositiveFloat = Field(3e6, description="pressure drop at which the leak is stated, Pa")
