@@ -14,25 +14,15 @@ Best of ``--repeat`` runs (the machine is shared and noisy).
 """
 
 import argparse
-import time
-
-import numpy as np
 
 from eha.detection.dof import DegreeOfFault, FaultDecision
 from eha.detection.flow_balance import FlowBalance, FlowDecision, default_model, flow_blocks, flow_estimates
 from eha.detection.simrig import flow_record, simulate
 
+from bench_closed_loop import best  # sibling script (tools/bench is on sys.path when run)
+
 FS = 1000.0
 COLS = ("u", "sol_y", "sol_z", "x", "p_a", "p_b")
-
-
-def best(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main() -> None:
