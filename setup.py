@@ -1,17 +1,19 @@
-"""Map the repository layout onto the import namespace.
+"""Install the two source trees as one import namespace.
 
-``shared/`` is installed as the package ``eha`` and ``services/`` as
-``eha.services``; everything else (metadata, dependencies) is in pyproject.toml.
+``shared/eha/`` is the package ``eha`` (the common library) and
+``services/eha/services/`` is ``eha.services``: every file's path below
+``shared/`` or ``services/`` is its import name. Metadata and dependencies are
+in pyproject.toml.
 """
 
 from setuptools import find_packages, setup
 
 
-def _mapped(prefix: str, directory: str) -> list[str]:
+def _packages(prefix: str, directory: str) -> list[str]:
     return [prefix] + [f"{prefix}.{name}" for name in find_packages(directory)]
 
 
 setup(
-    packages=_mapped("eha", "shared") + _mapped("eha.services", "services"),
-    package_dir={"eha": "shared", "eha.services": "services"},
+    packages=_packages("eha", "shared/eha") + _packages("eha.services", "services/eha/services"),
+    package_dir={"eha": "shared/eha", "eha.services": "services/eha/services"},
 )

@@ -20,7 +20,7 @@ DT = 1e-3
 
 
 def actuator_timeline(n, runs, every, guard=GuardSettings()):
-    """The simulator's loop (services/simulator): events in its order and the output it applied.
+    """The simulator's loop (services/eha/services/simulator): events in its order and the output it applied.
 
     ``runs``: ``(arm_at, commands, disarm_at)`` with ``commands`` a list of
     ``(reply_to, arrives_in, u, sol_y, sol_z)``.  Interval k: sample k is
