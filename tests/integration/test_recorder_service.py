@@ -140,3 +140,37 @@ def test_path_setting_records_from_start_up_and_sigterm_closes_the_recording(ben
     manifest = read_manifest(path)
     assert manifest.complete and list(manifest.streams) == ["sensor_raw"]
     assert len(load_recording(path)["sensor_raw"]) == manifest.streams["sensor_raw"].count > 100
+
+
+def test_mcap_from_the_cli_and_a_sigkilled_mcap_recorder_leaves_a_readable_prefix(bench, tmp_path):
+    from eha.recording_mcap import read_mcap, read_mcap_manifest
+
+    cli = bench.cli_args() + ["record"]
+    started = runner.invoke(app, cli + ["start", str(tmp_path / "run3"), "-f", "mcap", "-s", "sensor_raw"])
+    assert started.exit_code == 0, started.output
+    time.sleep(0.5)  # disarmed, the lock-step simulator keeps real time: ~500 samples
+    stopped = runner.invoke(app, cli + ["stop"])
+    assert stopped.exit_code == 0, stopped.output
+    manifest = read_mcap_manifest(tmp_path / "run3.mcap")
+    seq = [m.seq for _, m in read_mcap(tmp_path / "run3.mcap")]
+    assert manifest.complete and manifest.streams["sensor_raw"].count == len(seq) > 200
+    assert np.all(np.diff(seq) > 0)
+
+    path = tmp_path / "killed.mcap"
+    first = bench.procs["recorder"]
+    proc = bench.start("recorder", "instance=recorder3", f"path={path}", "format=mcap", "flush_interval_s=0.1",
+                       'streams=["sensor_raw"]', wait=False)
+    bench.procs["recorder"] = first
+    try:
+        bench.wait_alive("recorder3", proc)
+        deadline = time.monotonic() + 30
+        while read_mcap_manifest(path).streams["sensor_raw"].count < 300:  # flushed chunks on disk
+            assert time.monotonic() < deadline, "the recorder wrote no chunk"
+            time.sleep(0.1)
+    finally:
+        proc.kill()
+        proc.wait(10)
+    manifest = read_mcap_manifest(path)
+    got = [m.seq for _, m in read_mcap(path)]
+    assert not manifest.complete and manifest.streams["sensor_raw"].count == len(got) >= 300
+    assert np.all(np.diff(got) > 0)

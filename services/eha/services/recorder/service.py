@@ -2,8 +2,9 @@
 
 Idle by default (``eha up`` starts it with the others, and it records nothing
 and subscribes nothing until asked): ``recorder/cmd/start`` {path, streams}
-subscribes the streams and records them into ``path`` (a new or empty
-directory, format in :mod:`eha.recording`); ``recorder/cmd/stop`` unsubscribes,
+subscribes the streams and records them into ``path``: a new or empty
+directory of CSV files (``format`` csv, :mod:`eha.recording`) or one
+``.mcap`` file (``format`` mcap, :mod:`eha.recording_mcap`); ``recorder/cmd/stop`` unsubscribes,
 writes what has arrived, closes the files and acknowledges the manifest's
 counts. The setting ``path`` starts a recording at start-up instead (for
 headless rigs); it is closed when the service stops.
@@ -23,13 +24,13 @@ import time
 from collections import deque
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator
 
 from eha import __version__
 from eha.messages import STREAMS, Request
-from eha.recording import RecordingWriter
+from eha.recordings import open_writer
 from eha.service import Service, service_main
 from eha.settings import ServiceSettings
 
@@ -50,6 +51,9 @@ class RecorderSettings(ServiceSettings):
     streams: list[str] = Field(default_factory=lambda: list(DEFAULT_STREAMS),
                                description="streams recorded by default (names of eha.keys.Keys attributes)")
     path: Path | None = Field(default=None, description="record into this directory from start-up (default: idle)")
+    format: Literal["csv", "mcap"] = Field(default="csv", description="recording format unless a start asks")
+    mcap_chunk_kib: int = Field(default=256, ge=16, le=65536,
+                                description="MCAP chunk size [KiB uncompressed]: the most a crash loses")
     flush_interval_s: float = Field(default=0.5, gt=0, le=60, description="write and flush period [s]")
     max_backlog: int = Field(default=1_000_000, ge=1000, description="messages buffered for the writer")
 
@@ -66,7 +70,7 @@ def _now() -> str:
 class _Recording:
     """A recording in progress: its subscribers, backlog and writer."""
 
-    def __init__(self, writer: RecordingWriter, streams: list[str]) -> None:
+    def __init__(self, writer: Any, streams: list[str]) -> None:
         self.writer = writer
         self.streams = streams
         self.backlog: deque[tuple[str, bytes]] = deque()
@@ -77,7 +81,7 @@ class _Recording:
 
 
 class RecorderService(Service):
-    """Records rig streams to CSV files with a manifest."""
+    """Records rig streams to CSV files with a manifest, or to an MCAP file."""
 
     name = "recorder"
 
@@ -98,14 +102,16 @@ class RecorderService(Service):
                 raise RuntimeError(message)
 
     # -- recording ---------------------------------------------------------------------
-    def _start(self, path: Path, streams: list[str]) -> tuple[bool, str, dict[str, Any]]:
+    def _start(self, path: Path, streams: list[str], fmt: str | None = None) -> tuple[bool, str, dict[str, Any]]:
+        fmt = fmt or self.cfg.format
+        options = {"chunk_size": self.cfg.mcap_chunk_kib * 1024} if fmt == "mcap" else {}
         with self._lock:
             if self._rec is not None:
                 return False, f"already recording to {self._rec.writer.path}", {}
             keys = {name: getattr(self.keys, name) for name in streams}
             try:
-                writer = RecordingWriter(path.resolve(), self.keys.rig, keys, started=_now(),
-                                         package_version=__version__)
+                writer = open_writer(path.resolve(), fmt, self.keys.rig, keys, started=_now(),
+                                     package_version=__version__, **options)
             except (OSError, ValueError) as exc:
                 return False, f"cannot record to {path}: {exc}", {}
             rec = _Recording(writer, streams)
@@ -116,7 +122,7 @@ class RecorderService(Service):
             self.count("recordings")
         log.info("%s: recording %s to %s", self.instance, ", ".join(streams), writer.path)
         return True, f"recording {len(streams)} streams to {writer.path}", {"path": str(writer.path),
-                                                                            "streams": streams}
+                                                                            "streams": streams, "format": fmt}
 
     def _appender(self, rec: _Recording, name: str, limit: int):
         backlog, overflow = rec.backlog, rec.overflow
@@ -191,10 +197,13 @@ class RecorderService(Service):
             streams = _check_streams(list(streams))
         except (TypeError, ValueError) as exc:
             return self.ack(False, str(exc))
-        extra = set(req.args) - {"path", "streams"}
+        fmt = req.args.get("format", self.cfg.format)
+        if fmt not in ("csv", "mcap"):
+            return self.ack(False, f"format must be csv or mcap, not {fmt!r}")
+        extra = set(req.args) - {"path", "streams", "format"}
         if extra:
-            return self.ack(False, f"unknown arguments {sorted(extra)}; start takes path and streams")
-        ok, message, state = self._start(Path(path), streams)
+            return self.ack(False, f"unknown arguments {sorted(extra)}; start takes path, streams and format")
+        ok, message, state = self._start(Path(path), streams, fmt)
         return self.ack(ok, message, **state)
 
     def _cmd_stop(self, req: Request):
