@@ -54,6 +54,8 @@ def run(
     method: str | None = typer.Option(None, "--method", help="detector: flow_balance (default) | fractal (thesis eqs 38-41)"),
     seed: int | None = typer.Option(None, "--seed", min=0, help="override the noise seed"),
     repeats: int | None = typer.Option(None, "--repeats", min=1, help="override the profile repetitions"),
+    plant: str | None = typer.Option(None, "--plant", help="design (identified model) | truth (truth-model rig)"),
+    plant_seed: int | None = typer.Option(None, "--plant-seed", min=0, help="seed of the truth-model rig"),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="write PNG plots (matplotlib)"),
     show_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
 ) -> None:
@@ -66,6 +68,12 @@ def run(
         update["seed"] = seed
     if repeats is not None:
         update["repeats"] = repeats
+    if plant is not None:
+        if plant not in ("design", "truth"):
+            raise typer.BadParameter("--plant must be design or truth")
+        update["plant"] = plant
+    if plant_seed is not None:
+        update["plant_seed"] = plant_seed
     detection: dict = {}
     if method is not None:
         if method not in ("flow_balance", "fractal"):

@@ -193,6 +193,9 @@ def up(
     rate: float = typer.Option(1000.0, min=10.0, max=5000.0, help="sample rate [Hz]"),
     load: float = typer.Option(0.0, min=0.0, max=367.0, help="load mass [kg]"),
     seed: int = typer.Option(0, min=0, help="sensor noise seed"),
+    plant: str = typer.Option("design", help="simulated plant: design (the identified model) | truth "
+                                             "(a truth-model rig drawn from --plant-seed)"),
+    plant_seed: int = typer.Option(0, min=0, help="seed of the truth-model rig's parameters (--plant truth)"),
     fault: list[str] = typer.Option(None, help="scheduled fault (default 30:leakage=7): T:leakage=LPM | "
                                                "T:bulk-modulus=PA | T:load=KG | T:clear"),
     healthy: bool = typer.Option(False, "--healthy", help="no default fault"),
@@ -210,6 +213,8 @@ def up(
         raise typer.BadParameter("timing must be realtime, lockstep or free")
     if controller not in ("pid", "fopid", "ftc"):
         raise typer.BadParameter("controller must be pid, fopid or ftc")
+    if plant not in ("design", "truth"):
+        raise typer.BadParameter("plant must be design or truth")
     if not fault and not healthy:
         fault = ["30:leakage=7"]
     schedule = sorted(parse_fault(f) for f in fault or [])
@@ -233,7 +238,8 @@ def up(
     if rt is not None:
         common += ["--set", f"realtime_priority={rt}"]
     extra = {
-        "simulator": ["--set", f"timing={timing}", "--set", f"rate_hz={rate}", "--set", f"seed={seed}"],
+        "simulator": ["--set", f"timing={timing}", "--set", f"rate_hz={rate}", "--set", f"seed={seed}",
+                      "--set", f"plant_model={plant}", "--set", f"truth_seed={plant_seed}"],
     }
     procs: dict[str, subprocess.Popen] = {}
     trace = Trace()

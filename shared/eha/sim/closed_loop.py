@@ -64,6 +64,7 @@ from eha.plant.model import (
     valve_gain,
     valve_opening,
 )
+from eha.plant.truth import TruthParams, transducer_step, truth_initial, truth_sample_step, truth_substep
 from eha.plant.params import (
     P_BETA,
     P_GRAV_FORCE,
@@ -110,8 +111,9 @@ N_LOOP_STATE = 9
 @njit(cache=True, error_model="numpy")
 def _loop_kernel(ls, buf, st, pink_a, pink_b, k0, p, n_sub, dt, v_gain, c, normals, ref, dof, kind,
                  pid_g, pid_s, fh_par, fh_sos_f, fh_sos_d, fh_s, ff_par, ff_sos_f, ff_sos_d, ff_s,
-                 bp, tracking, omega, alpha_ab, fault_step, fault_slot, fault_value):
+                 bp, tracking, omega, alpha_ab, fault_step, fault_slot, fault_value, truth, tq, ts, tnorm):
     n = ref.shape[0]
+    stv = np.empty(5)
     out = np.empty((n, N_TRACES))
     x_p, v_p, p_a, p_b, om = ls[L_XP], ls[L_VP], ls[L_PA], ls[L_PB], ls[L_OM]
     sol_y = ls[L_SOLY] != 0.0
@@ -126,7 +128,11 @@ def _loop_kernel(ls, buf, st, pink_a, pink_b, k0, p, n_sub, dt, v_gain, c, norma
         while jf < nf and fault_step[jf] <= k0 + k:
             p[fault_slot[jf]] = fault_value[jf]
             jf += 1
-        ca, cb, cnt = sense(p_a, p_b, x_p, normals[k], pink_a, pink_b, c)
+        if truth:
+            pa_s, pb_s = transducer_step(ts, p_a, p_b, tq, dt)
+            ca, cb, cnt = sense(pa_s, pb_s, x_p, normals[k], pink_a, pink_b, c)
+        else:
+            ca, cb, cnt = sense(p_a, p_b, x_p, normals[k], pink_a, pink_b, c)
         pa_m = code_to_pressure(ca, c)
         pb_m = code_to_pressure(cb, c)
         x_m = count_to_position(cnt, c)
@@ -160,6 +166,11 @@ def _loop_kernel(ls, buf, st, pink_a, pink_b, k0, p, n_sub, dt, v_gain, c, norma
         row[T_UF] = u_f
         row[T_WF] = w_f
         row[T_DOF] = dof[k]
+        if truth:
+            stv[0], stv[1], stv[2], stv[3], stv[4] = x_p, v_p, p_a, p_b, om
+            truth_sample_step((k0 + k) * dt, dt, stv, ts, u, sol_y, sol_z, p, tq, n_sub, tnorm[k])
+            x_p, v_p, p_a, p_b, om = stv[0], stv[1], stv[2], stv[3], stv[4]
+            continue
         open_y = valve_opening(open_y, row[T_SOL_Y], v_gain)
         open_z = valve_opening(open_z, row[T_SOL_Z], v_gain)
         x_p, v_p, p_a, p_b, om = rk4_advance(
@@ -204,15 +215,18 @@ class FaultEvent:
     dp_pa: float = 3e6
 
 
-def _fault_arrays(faults, params: PlantParams, rate_hz: float):
-    """Slot changes of the fault schedule and every parameter set it passes through."""
+def _fault_arrays(faults, params: PlantParams, rate_hz: float, leak_coeff=leakage_coeff_from_lpm):
+    """Slot changes of the fault schedule and every parameter set it passes through.
+
+    ``leak_coeff(q_lpm, dp_pa)`` converts a leak in L/min to the plant's coefficient.
+    """
     steps, slots, values = [], [], []
     current = params
     visited = [params]
     for ev in sorted(faults, key=lambda e: e.t):
         k = int(round(ev.t * rate_hz))
         if ev.kind == "leakage_lpm":
-            current = current.model_copy(update={"K_l": leakage_coeff_from_lpm(ev.value, ev.dp_pa)})
+            current = current.model_copy(update={"K_l": leak_coeff(ev.value, ev.dp_pa)})
             changes = [(P_KL, current.K_l)]
         elif ev.kind == "leakage_coeff":
             current = current.model_copy(update={"K_l": float(ev.value)})
@@ -369,14 +383,29 @@ class ClosedLoopSim:
         omega: float = DEFAULT_OMEGA,
         x0=None,
         max_substep: float = DEFAULT_MAX_SUBSTEP,
+        truth: TruthParams | None = None,
     ) -> None:
-        self.params = plant_params if plant_params is not None else PlantParams()
+        if truth is not None and plant_params is not None:
+            raise ValueError("give plant_params (design plant) or truth (truth plant), not both")
+        self.truth = truth
+        self.params = truth.plant if truth is not None else (
+            plant_params if plant_params is not None else PlantParams())
         self.sensors = sensors if sensors is not None else SensorConfig()
+        if truth is not None:
+            self.sensors = truth.sensors(self.sensors)
         self.rate_hz = float(rate_hz)
         self.dt = 1.0 / self.rate_hz
         self.omega = float(omega)
         self._rng = np.random.default_rng(seed)
         x_init = rest_state(self.params) if x0 is None else np.asarray(x0, dtype=np.float64)
+        if truth is not None:
+            self._tq = truth.to_array()
+            self._ts = truth_initial(truth)[1]
+            self._ts[3:5] = x_init[2:4]
+            # The leak turbulence has its own stream, so the sensor noise is that of the seed.
+            self._leak_rng = np.random.default_rng([0x6C65_616B, 0 if seed is None else int(seed)])
+        else:
+            self._tq, self._ts, self._leak_rng = np.zeros(1), np.zeros(1), None
         self._ls = np.zeros(N_LOOP_STATE)
         self._ls[:5] = x_init
         self._buf, self._st = np.zeros(int(window)), np.zeros(5)
@@ -384,9 +413,13 @@ class ClosedLoopSim:
         (self.kind, self._pid_g, self._pid_s, *fo, self._bp, self._tracking,
          self.u_limit) = _controller_arrays(controller, pid_gains, self.rate_hz)
         self._fh, self._ff = tuple(fo[:4]), tuple(fo[4:])
-        self._f_step, self._f_slot, self._f_val, visited = _fault_arrays(faults, self.params, self.rate_hz)
+        leak = truth.leak_coeff if truth is not None else leakage_coeff_from_lpm
+        self._f_step, self._f_slot, self._f_val, visited = _fault_arrays(faults, self.params, self.rate_hz, leak)
         # One sub-step for the whole run, stable for the stiffest faulted set.
-        h = min(stable_substep(q, max_substep) for q in visited)
+        if truth is not None:
+            h = min(truth_substep(truth.model_copy(update={"plant": q}), max_substep) for q in visited)
+        else:
+            h = min(stable_substep(q, max_substep) for q in visited)
         self._n_sub = n_substeps(self.dt, h)
         self._p = self.params.to_array()
         self._c = self.sensors.to_array()
@@ -412,11 +445,13 @@ class ClosedLoopSim:
         n = ref.size
         dof = np.ascontiguousarray(np.broadcast_to(np.asarray(dof_set, dtype=np.float64), (n,)))
         normals = self._rng.standard_normal((n, 4))
+        tnorm = self._leak_rng.standard_normal(n) if self._leak_rng is not None else np.zeros(n)
         tr = _loop_kernel(
             self._ls, self._buf, self._st, self._pink_a, self._pink_b, self.k, self._p,
             self._n_sub, self.dt, self._v_gain, self._c, normals, ref, dof, self.kind,
             self._pid_g, self._pid_s, *self._fh, *self._ff, self._bp, self._tracking,
             self.omega, self.params.alpha_ab, self._f_step, self._f_slot, self._f_val,
+            self.truth is not None, self._tq, self._ts, tnorm,
         )
         self.k += n
         return tr
@@ -450,6 +485,7 @@ def run_closed_loop(
     duration: float | None = None,
     max_substep: float = DEFAULT_MAX_SUBSTEP,
     dof_set=0.0,
+    truth: TruthParams | None = None,
 ) -> ClosedLoopResult:
     """Simulate the velocity loop and return traces and figures.
 
@@ -488,6 +524,9 @@ def run_closed_loop(
     dof_set : float or array_like
         Arbiter input of a :class:`FaultTolerantPair`, constant or one value
         per sample.
+    truth : TruthParams, optional
+        Run the truth-model plant (:mod:`eha.plant.truth`) instead of the
+        design model (then ``plant_params`` must be None).
     """
     dt = 1.0 / rate_hz
     if callable(profile):
@@ -498,5 +537,5 @@ def run_closed_loop(
         ref = np.asarray(profile, dtype=np.float64)
     sim = ClosedLoopSim(plant_params, pid_gains, controller=controller, rate_hz=rate_hz, seed=seed,
                         faults=faults, sensors=sensors, window=window, omega=omega, x0=x0,
-                        max_substep=max_substep)
+                        max_substep=max_substep, truth=truth)
     return sim.result(sim.advance(ref, dof_set))

@@ -64,6 +64,7 @@ from eha.detection.flow_balance import FlowBalance, FlowBalanceModel, FlowDecisi
 from eha.detection.flow_balance import default_model as default_flow_model
 from eha.detection.signals import SignalConditioner
 from eha.plant.params import PlantParams
+from eha.plant.truth import sample_truth
 from eha.sim.closed_loop import (
     T_PA_MEAS,
     T_PB_MEAS,
@@ -151,6 +152,9 @@ class ScenarioSpec(BaseModel):
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
     rate_hz: float = Field(1000.0, gt=0.0, le=20000.0)
     seed: int = Field(0, ge=0)
+    plant: Literal["design", "truth"] = Field(
+        "design", description="design model, or a truth-model rig drawn from plant_seed (eha.plant.truth)")
+    plant_seed: int = Field(0, ge=0, description="seed of the truth-model rig (load: the run's)")
     window: int = Field(100, ge=2, le=5000, description="regression length N")
     omega: float = Field(DEFAULT_OMEGA, ge=0.0, description="valve hysteresis [Pa]")
     detection: DetectionSpec = Field(default_factory=DetectionSpec)
@@ -286,7 +290,11 @@ def _run_one(spec: ScenarioSpec, load: float, ref: np.ndarray,
              model: DegreeOfFault | FlowBalanceModel | None) -> RunResult:
     fs = spec.rate_hz
     dt = 1.0 / fs
-    sim = ClosedLoopSim(PlantParams(m_load=load), controller=build_controller(spec.controller, fs),
+    if spec.plant == "truth":
+        plant = {"truth": sample_truth(spec.plant_seed, load=load)}
+    else:
+        plant = {"plant_params": PlantParams(m_load=load)}
+    sim = ClosedLoopSim(**plant, controller=build_controller(spec.controller, fs),
                         rate_hz=fs, seed=spec.seed, faults=[f.event() for f in spec.faults],
                         window=spec.window, omega=spec.omega)
     det = spec.detection

@@ -30,6 +30,7 @@ from pydantic import Field
 
 from eha.messages import ActuatorCommand, ActuatorState, PlantTruth, Request, SensorSample
 from eha.plant import EHAPlant, PlantParams, SensorConfig, SensorModel
+from eha.plant.truth import TruthPlant, sample_truth
 from eha.safety import CommandGuard, GuardSettings
 from eha.stats import LatencyStats
 from eha.service import Service, service_main
@@ -43,6 +44,9 @@ class SimulatorSettings(ServiceSettings):
     timing: Literal["realtime", "lockstep", "free"] = "realtime"
     seed: int = Field(default=0, ge=0, description="noise seed: identical seed -> identical output")
     plant: PlantParams = Field(default_factory=PlantParams)
+    plant_model: Literal["design", "truth"] = Field(
+        default="design", description="design model, or a truth-model rig drawn from truth_seed (plant.m_load kept)")
+    truth_seed: int = Field(default=0, ge=0, description="seed of the truth-model rig's parameters")
     sensors: SensorConfig = Field(default_factory=SensorConfig)
     guard: GuardSettings = Field(default_factory=GuardSettings)
     lockstep_timeout_s: float = Field(default=1.0, gt=0, description="lock-step: wall time to wait for a command")
@@ -60,8 +64,14 @@ class SimulatorService(Service):
         super().__init__(settings, session)
         self.cfg = settings
         self.dt = 1.0 / settings.rate_hz
-        self.plant = EHAPlant(settings.plant)
-        self.sensors = SensorModel(settings.sensors, seed=settings.seed)
+        if settings.plant_model == "truth":
+            truth = sample_truth(settings.truth_seed, load=settings.plant.m_load, base=settings.plant)
+            self.plant = TruthPlant(truth, seed=settings.seed)
+            self.sensors = SensorModel(truth.sensors(settings.sensors), seed=settings.seed)
+        else:
+            self.plant = EHAPlant(settings.plant)
+            self.sensors = SensorModel(settings.sensors, seed=settings.seed)
+        self._beta0 = self.plant.params.beta_e
         self.guard = CommandGuard(settings.guard)
         self._lock = threading.Lock()
         self._answered = threading.Condition(self._lock)
@@ -126,7 +136,7 @@ class SimulatorService(Service):
                 self.plant.set_bulk_modulus(float(req.args["value"]))
             elif kind == "clear":
                 self.plant.set_leakage_coeff(0.0)
-                self.plant.set_bulk_modulus(self.cfg.plant.beta_e)
+                self.plant.set_bulk_modulus(self._beta0)
             else:
                 return self.ack(False, f"unknown fault kind {kind!r}: leakage | bulk_modulus | clear")
             self.count(f"fault_{kind}")
@@ -172,7 +182,10 @@ class SimulatorService(Service):
 
     # -- the loop ---------------------------------------------------------------
     def _sample(self) -> SensorSample:
-        code_a, code_b, count = self.sensors.sample(self._t, self.plant.p_a, self.plant.p_b, self.plant.position)
+        # The truth rig's transducers add bandwidth, offset and gain error before the noise.
+        p_a, p_b = (self.plant.measured_pressures() if isinstance(self.plant, TruthPlant)
+                    else (self.plant.p_a, self.plant.p_b))
+        code_a, code_b, count = self.sensors.sample(self._t, p_a, p_b, self.plant.position)
         p_a, p_b, x = self.sensors.to_physical(code_a, code_b, count)
         return SensorSample(
             source=self.instance, seq=self._seq, t=self._t, p_a=p_a, p_b=p_b, x=x,
