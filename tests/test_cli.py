@@ -82,3 +82,14 @@ def test_every_service_package_is_runnable():
     assert packages <= set(available_services())
     result = runner.invoke(app, ["run", "no-such-service"])
     assert "tuner" in result.output
+
+
+def test_up_refuses_an_occupied_hub_port(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        result = runner.invoke(app, ["--hub", endpoint, "up", "--log-dir", str(tmp_path)])
+    assert result.exit_code == 1
+    assert f"{endpoint} is in use" in result.output and "--hub" in result.output
+    assert not any(tmp_path.iterdir())  # refused before any service started

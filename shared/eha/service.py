@@ -34,6 +34,14 @@ from .settings import ServiceSettings
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger(__name__)
+#: How long a starting service waits for an answer to "is this instance already alive?".
+DOUBLE_START_CHECK_S = 1.0
+#: Exit status of a service that refused to start beside a live twin.
+ALREADY_RUNNING_EXIT = 3
+
+
+class AlreadyRunning(RuntimeError):
+    """The same service instance is already alive on this rig."""
 
 
 class Service:
@@ -168,12 +176,42 @@ class Service:
             config=self.settings.model_dump(mode="json"),
         )
 
+    def refuse_double_start(self) -> None:
+        """Raise :class:`AlreadyRunning` if this instance already answers on this rig.
+
+        Two simulators (or controllers) on the same keys would both drive the
+        loop; the second one is refused, naming the first. A peer session
+        learns the liveliness tokens of the others only some time after it
+        opened, so the status query (routed at once) is asked as well.
+        """
+        other = None
+        for reply in self.session.get(self.keys.status(self.instance), timeout=DOUBLE_START_CHECK_S):
+            if reply.ok is None:
+                continue
+            try:
+                st = decode_strict(ServiceStatus, reply.ok.payload.to_bytes())
+            except ValueError:
+                other = ""
+                continue
+            connect = ", ".join(st.config.get("zenoh", {}).get("connect", [])) or "no endpoint"
+            other = f" (version {st.package_version}, up {st.uptime_s:.0f} s, connected to {connect})"
+            break
+        if other is None:
+            key = self.keys.alive(self.instance)
+            if any(r.ok is not None for r in self.session.liveliness().get(key, timeout=DOUBLE_START_CHECK_S)):
+                other = ""
+        if other is not None:
+            raise AlreadyRunning(
+                f"{self.instance} is already running on rig {self.keys.rig!r}{other}; stop it first "
+                f"(or give this one another name: --set instance=NAME)")
+
     def start(self) -> None:
-        """Declare the common entities, then the service's own (:meth:`setup`)."""
+        """Refuse a double start, declare the common entities, then the service's own (:meth:`setup`)."""
 
         def on_status(query: Any) -> None:
             query.reply(self.keys.status(self.instance), encode(self.status()))
 
+        self.refuse_double_start()
         self.setup()
         self._declared.append(self.session.declare_queryable(self.keys.status(self.instance), on_status))
         # Liveliness last: a service is announced only once it can serve.
@@ -248,7 +286,11 @@ def run_service(service_cls: type[Service], settings: ServiceSettings) -> int:
 
         previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
-            service.start()
+            try:
+                service.start()
+            except AlreadyRunning as exc:
+                log.error("%s", exc)
+                return ALREADY_RUNNING_EXIT
             service.run()
         finally:
             service.close()

@@ -23,7 +23,7 @@ import pytest
 from eha.client import alive_services
 from eha.codec import Decoder
 from eha.keys import Keys
-from eha.processes import stop_processes
+from eha.processes import spawn, stop_processes
 from eha.zenoh_config import ZenohSettings, hub_settings, to_zenoh_config
 
 pytestmark = pytest.mark.integration
@@ -52,14 +52,15 @@ class Rig:
     def cli_args(self) -> list[str]:
         return ["--hub", self.hub_endpoint, "--rig", self.keys.rig]
 
-    def start(self, name: str, *overrides: str, wait: bool = True) -> subprocess.Popen:
-        module = name.replace("-", "_")  # service name -> package (fault-detector, io-bridge)
+    def start(self, name: str, *overrides: str, wait: bool = True, service: str | None = None) -> subprocess.Popen:
+        """Start ``service`` (default: ``name``) as ``name``, its log in ``<name>.log``."""
+        module = (service or name).replace("-", "_")  # service name -> package (fault-detector, io-bridge)
         args = [sys.executable, "-m", f"eha.services.{module}", "--connect", self.hub_endpoint,
                 "--rig", self.keys.rig]
         for item in overrides:
             args += ["--set", item]
         with open(self.log_dir / f"{name}.log", "ab") as log:  # the child keeps its own descriptor
-            proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            proc = spawn(args, stdout=log)  # dies with this test process, however it ends
         self.procs[name] = proc
         if wait:
             self.wait_alive(name, proc)

@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import os
 import signal
+import subprocess
+import sys
 import time
+import uuid
+from pathlib import Path
 
 import pytest
 
 from eha import __version__
 from eha.client import request, service_status
+from eha.processes import spawn
+from eha.service import ALREADY_RUNNING_EXIT
+
+from .conftest import free_port
 
 pytestmark = pytest.mark.integration
 
@@ -27,3 +36,55 @@ def test_status_then_clean_exit(rig, sig):
         time.sleep(0.05)
     log = (rig.log_dir / "simulator.log").read_text()
     assert f"signal {int(sig)}, stopping" in log and "Traceback" not in log
+
+
+def test_a_second_instance_on_the_same_rig_is_refused_naming_the_first(rig):
+    rig.start("simulator", "timing=realtime", "rate_hz=200")
+    twin = rig.start("simulator-twin", wait=False, service="simulator")
+    assert twin.wait(120) == ALREADY_RUNNING_EXIT
+    log = (rig.log_dir / "simulator-twin.log").read_text()
+    assert f"simulator is already running on rig {rig.keys.rig!r} (version {__version__}, up " in log
+    assert "--set instance=NAME" in log and "Traceback" not in log
+    assert "simulator" in rig.alive()  # the first one serves on
+    assert rig.stop("simulator") == 0
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_services_of_a_sigkilled_eha_up_die_within_2_s(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    up = spawn([sys.executable, "-m", "eha.cli.main", "--hub", endpoint, "--rig", f"orphan{uuid.uuid4().hex[:6]}",
+                "up", "--log-dir", str(tmp_path), "--no-live"], stdout=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60.0
+        while len(kids := _children(up.pid)) < 5:  # every service spawned, none up yet on a 2-core machine
+            assert up.poll() is None and time.monotonic() < deadline, (up.poll(), kids)
+            time.sleep(0.02)
+    finally:
+        up.kill()
+        up.wait()
+    killed = time.monotonic()
+    while alive := [pid for pid in kids if _running(pid)]:
+        if time.monotonic() - killed > 2.0:
+            for pid in alive:
+                os.kill(pid, signal.SIGKILL)
+            pytest.fail(f"services {alive} of the killed `eha up` still alive 2 s later")
+        time.sleep(0.02)

@@ -55,3 +55,7 @@ app.command("calibrate")(calibrate_cmd.calibrate)
 from eha.cli import record_cmd  # noqa: E402  (appended registration)
 app.add_typer(record_cmd.app, name="record")
 app.add_typer(tune_cmd.app, name="tune")
+
+
+if __name__ == "__main__":
+    app()

@@ -8,7 +8,6 @@ import math
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -21,7 +20,7 @@ from eha.cli.common import fail, target
 from eha.client import alive_services, request, service_status
 from eha.codec import Decoder
 from eha.messages import ControlStatus
-from eha.processes import stop_processes
+from eha.processes import spawn, stop_processes
 from eha.zenoh_config import hub_settings, to_zenoh_config
 
 #: Service name -> module with ``main(argv) -> int``; `eha run` takes any of them.
@@ -179,10 +178,41 @@ def parse_fault(spec: str) -> tuple[float, str, dict]:
 
 def _spawn(name: str, args: list[str], log_dir: Path) -> subprocess.Popen:
     with open(log_dir / f"{name}.log", "wb") as log:  # the child keeps its own descriptor
-        return subprocess.Popen(
-            [sys.executable, "-m", SERVICE_MODULES[name].rsplit(".", 1)[0], *args],
-            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-        )
+        return spawn([sys.executable, "-m", SERVICE_MODULES[name].rsplit(".", 1)[0], *args], stdout=log)
+
+
+def default_log_dir(rig: str, hub: str) -> Path:
+    """Where `eha up` keeps service logs: one directory per rig and hub, reused by the next run.
+
+    ``$XDG_STATE_HOME/eha/up/<rig>-<port>`` (default ``~/.local/state/...``):
+    the logs of the last run stay where the user can find them, and runs do
+    not pile up directories.
+    """
+    import os
+
+    state = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    port = hub.rsplit(":", 1)[-1]
+    return state / "eha" / "up" / f"{rig}-{port}"
+
+
+def _log_tail(path: Path, lines: int = 3) -> str:
+    try:
+        tail = path.read_text(errors="replace").strip().splitlines()[-lines:]
+    except OSError:
+        return ""
+    return "".join(f"\n    {line}" for line in tail)
+
+
+def _stop_on_sigterm() -> dict:
+    """SIGTERM and SIGHUP end `eha up` like Ctrl-C does: services stopped, summary printed.
+
+    Returns the previous handlers, to be restored.
+    """
+
+    def interrupt(signum, _frame):
+        raise KeyboardInterrupt
+
+    return {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
 
 
 def up(
@@ -231,8 +261,11 @@ def up(
     try:
         hub = zenoh.open(to_zenoh_config(hub_settings(zs, tgt.hub)))
     except zenoh.ZError as exc:
-        fail(f"cannot listen on {tgt.hub} ({exc}); is another `eha up` running? choose --hub")
-    log_dir = log_dir or Path(tempfile.mkdtemp(prefix="eha-up-"))
+        if "in use" in str(exc):
+            fail(f"{tgt.hub} is in use (another `eha up` or `eha hub`?): stop it, or choose another "
+                 f"port, e.g. eha --hub tcp/127.0.0.1:7448 up")
+        fail(f"cannot listen on {tgt.hub}: {exc}")
+    log_dir = log_dir or default_log_dir(tgt.rig, tgt.hub)
     log_dir.mkdir(parents=True, exist_ok=True)
     common = ["--connect", tgt.hub, "--rig", tgt.rig]
     if rt is not None:
@@ -265,6 +298,7 @@ def up(
         decoded = n
 
     interrupted = False
+    previous_handlers = _stop_on_sigterm()
     try:
         for name in names:
             procs[name] = _spawn(name, common + extra.get(name, []), log_dir)
@@ -276,7 +310,8 @@ def up(
                 break
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if dead:
-                fail(f"{', '.join(dead)} exited during start-up; see {log_dir}")
+                fail("; ".join(f"{n} exited during start-up:{_log_tail(log_dir / f'{n}.log')}" for n in dead)
+                     + f"\n(logs in {log_dir})")
             if time.monotonic() > deadline:
                 fail(f"services not up after {start_timeout:g} s: missing {sorted(set(names) - set(alive))}")
             time.sleep(0.3)
@@ -325,6 +360,8 @@ def up(
             typer.echo(f"(no simulator counters: {exc})")
         stop_processes(procs.values(), timeout=5.0)
         hub.close()
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
     summary = trace.summary(fault_at)
     typer.echo("")
     if not summary:
