@@ -22,7 +22,8 @@ from typer.testing import CliRunner
 from eha.cli.main import app
 from eha.messages import STREAMS, FaultStatus, SensorSample
 from eha.recording_mcap import McapRecordingWriter, json_schema, read_mcap, read_mcap_manifest
-from eha.recordings import convert, iter_messages, load_any, manifest_of
+from eha.cli.analyze_cmd import read_recording
+from eha.recordings import PUBLISH_ORDER, convert, iter_messages, load_any, manifest_of
 from test_recording import KEYS, T0, T1, assert_rows_equal, examples
 
 
@@ -175,3 +176,44 @@ def test_cli_record_export_and_info_of_mcap(tmp_path):
     assert load_any(tmp_path / "csv")["sensor_raw"]["seq"].tolist() == [0, 1, 2]
     result = runner.invoke(app, ["record", "export", str(tmp_path / "r.mcap"), "-o", str(tmp_path / "csv")])
     assert result.exit_code == 2 and "exists" in result.output
+
+
+def test_publish_order_covers_every_stream():
+    assert sorted(PUBLISH_ORDER) == sorted(STREAMS)
+
+
+def test_analyze_and_calibrate_read_a_recording_directly(tmp_path):
+    rng = np.random.default_rng(3)
+    n = 4096
+    p_b = 2e6 + np.cumsum(rng.normal(0, 1e3, n))
+    msgs = [SensorSample(source="sim", seq=k, t=k * 1e-3, p_a=1e6, p_b=float(p_b[k]), x=0.1, adc_a=k, dt=1e-3)
+            for k in range(n)]
+    write_mcap(tmp_path / "r.mcap", {"sensor_raw": msgs})
+    convert(tmp_path / "r.mcap", tmp_path / "csv")
+    cols = read_recording(tmp_path / "r.mcap")  # the reader of eha analyze and eha calibrate
+    assert np.array_equal(cols["p_b"], p_b) and np.array_equal(cols["t"], np.arange(n) * 1e-3)
+    csv_cols = read_recording(tmp_path / "csv")
+    assert all(np.array_equal(v, csv_cols[k], equal_nan=True) for k, v in cols.items())
+    outs = []
+    for rec in ("r.mcap", "csv"):
+        res = CliRunner().invoke(app, ["analyze", str(tmp_path / rec), "-o", str(tmp_path / f"o-{rec}"),
+                                       "--no-plots"])
+        assert res.exit_code == 0, res.output
+        outs.append((tmp_path / f"o-{rec}" / "fractal.csv").read_text())
+    assert outs[0] == outs[1] and len(outs[0].splitlines()) > 3
+    empty = McapRecordingWriter(tmp_path / "e.mcap", "bench", {"fault_dof": KEYS.fault_dof}, started=T0)
+    empty.close(ended=T1)
+    res = CliRunner().invoke(app, ["analyze", str(tmp_path / "e.mcap"), "-o", str(tmp_path / "oe")])
+    assert res.exit_code == 2 and "recorded: fault_dof" in res.output
+
+
+def test_replay_pacing():
+    import doctest
+
+    import eha.replay
+
+    assert doctest.testmod(eha.replay).failed == 0
+    fast = eha.replay.Pacer(speed=None)
+    assert [fast.delay(t, wall=0.0) for t in (0.0, 5.0, 10.0)] == [0.0, 0.0, 0.0]
+    with pytest.raises(ValueError):
+        eha.replay.Pacer(speed=0.0)

@@ -49,6 +49,10 @@ __all__ = ["Format", "convert", "detect_format", "iter_messages", "load_any", "m
 Format = Literal["csv", "mcap", "npz"]
 NPZ_MANIFEST = "__manifest__"
 
+#: Publication order within one sample period (simulator / io-bridge, then controller, detector).
+PUBLISH_ORDER = ("actuator_state", "sensor_raw", "sim_truth", "joystick", "sensor_denoised", "actuator_command",
+                 "control_status", "fault_dof")
+
 
 def detect_format(path: os.PathLike | str) -> Format:
     """The format of an existing recording at ``path``."""
@@ -183,7 +187,12 @@ def iter_messages(path: os.PathLike | str, streams: Iterable[str] | None = None,
     """(stream, message) of a recording in any format, merged in sample-time order.
 
     Within a stream the recorded order is kept; between streams, messages
-    are ordered by ``t`` (ties: the order of the streams in the manifest).
+    are ordered by ``t``, and messages of equal ``t`` in the order the rig
+    publishes them within a sample period (:data:`PUBLISH_ORDER`: the
+    actuator state of step ``k-1`` carries ``t_k`` and precedes sample ``k``;
+    the command answering sample ``k`` carries ``t_k`` and follows it). The
+    order of arrival at the recorder is not used: it depends on the
+    transport's thread scheduling, the sample times do not.
     """
     wanted = None if streams is None else list(streams)
     if detect_format(path) == "mcap":
@@ -193,8 +202,8 @@ def iter_messages(path: os.PathLike | str, streams: Iterable[str] | None = None,
     else:
         grouped = {name: unflatten(STREAMS[name], table) for name, table in load_any(path, wanted).items()
                    if name in STREAMS}
-    order = list(grouped)
-    runs = [[(m.t, order.index(name), k, name, m) for k, m in enumerate(msgs)] for name, msgs in grouped.items()]
+    rank = {name: i for i, name in enumerate(PUBLISH_ORDER)}
+    runs = [[(m.t, rank[name], k, name, m) for k, m in enumerate(msgs)] for name, msgs in grouped.items()]
     for _, _, _, name, message in heapq.merge(*runs):
         yield name, message
 

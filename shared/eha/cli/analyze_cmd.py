@@ -1,6 +1,8 @@
 """``eha analyze``: fractal trajectories, wavelet statistics and DoF of a recording.
 
-Input: a CSV with a header row or a ``.npy`` array (time along axis 0).
+Input: a CSV with a header row, a ``.npy`` array (time along axis 0), or a
+recording (CSV directory, ``.mcap`` or ``.npz``, :mod:`eha.recordings`), of
+which the stream ``sensor_raw`` is read (``sensor_denoised`` if there is no raw one).
 The analysed signal is either a column taken as it is (``--column``), or,
 without ``--column``, the calibration's own monitored signal conditioned
 from the file's ``p_a`` / ``p_b`` (Pa) or ``x`` (m) column exactly as the
@@ -57,8 +59,26 @@ def load_calibration(path=None) -> DegreeOfFault:
         raise typer.BadParameter(f"cannot load calibration {src}: {exc}", param_hint="--calibration") from None
 
 
+RECORDING_STREAMS = ("sensor_raw", "sensor_denoised")
+
+
+def _recording_columns(path: Path) -> dict[str, np.ndarray]:
+    """Numeric columns of a recording's sensor stream (``t``, ``p_a``, ``p_b``, ``x``, ...)."""
+    from eha.recordings import load_any, manifest_of
+
+    try:
+        recorded = manifest_of(path).streams
+        stream = next((s for s in RECORDING_STREAMS if recorded.get(s) and recorded[s].count), None)
+        if stream is None:
+            raise ValueError(f"no samples on {' or '.join(RECORDING_STREAMS)} (recorded: {', '.join(recorded)})")
+        table = load_any(path, [stream])[stream]
+    except (OSError, KeyError, ValueError) as exc:
+        raise typer.BadParameter(f"cannot read {path}: {exc}", param_hint="INPUT") from None
+    return {name: table[name].astype(float) for name in table.dtype.names if table.dtype[name].kind in "fiub"}
+
+
 def read_recording(path: Path) -> dict[str, np.ndarray]:
-    """Columns of a CSV (by header name) or ``.npy`` file (by index as text).
+    """Columns of a CSV (by header name) or ``.npy`` file (by index as text), or of a recording's sensor stream.
 
     Raises
     ------
@@ -66,6 +86,8 @@ def read_recording(path: Path) -> dict[str, np.ndarray]:
         Unsupported, unreadable or non-numeric input.
     """
     suffix = path.suffix.lower()
+    if path.is_dir() or suffix in (".mcap", ".npz"):
+        return _recording_columns(path)
     if not path.is_file():
         raise typer.BadParameter(f"{path} does not exist or is not a file", param_hint="INPUT")
     try:

@@ -4,7 +4,8 @@ Without RECORDINGS it runs healthy simulator runs (repeated dig-and-dump
 under the eq-34 PID) at every ``--load`` and ``--seed`` and a stated
 reference fault (``--fault-lpm`` L/min at 163 and 367 kg) for ``C_DoF``
 (:func:`eha.detection.simrig.calibrate_simulated`).  With RECORDINGS (CSV
-with a header / ``.npy``, the same reader as ``eha analyze``) it calibrates
+with a header / ``.npy``, or recordings of the recorder: CSV directory,
+``.mcap``, ``.npz``; the same reader as ``eha analyze``) it calibrates
 a lab's own rig: every recording must be healthy and contain the column the
 monitored signal is conditioned from (``p_b`` / ``p_a`` in Pa, ``x`` in m);
 ``--fault FILE`` recordings of a known fault set ``C_DoF`` so that their

@@ -54,6 +54,8 @@ app.command("analyze")(analyze_cmd.analyze)
 app.command("calibrate")(calibrate_cmd.calibrate)
 from eha.cli import record_cmd  # noqa: E402  (appended registration)
 app.add_typer(record_cmd.app, name="record")
+from eha.cli import replay_cmd  # noqa: E402
+app.command("replay")(replay_cmd.replay)
 app.add_typer(tune_cmd.app, name="tune")
 
 

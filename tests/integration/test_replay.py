@@ -1,0 +1,94 @@
+"""A recorded 7 L/min leak run replayed at --speed max into a fresh fault detector gives the live decisions."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from eha.cli.main import app
+from eha.client import request, service_status
+from eha.keys import Keys
+from eha.messages import FaultStatus
+from eha.processes import stop_processes
+from eha.recording_mcap import read_mcap_manifest
+from eha.recordings import iter_messages
+
+from .conftest import Rig
+
+pytestmark = pytest.mark.integration
+
+DETECTOR = ("method=flow_balance", "batch_s=0.01", "command_grace=5")
+INPUTS = ["sensor_raw", "actuator_command", "actuator_state"]
+
+
+def counters(rig: Rig, instance: str) -> dict[str, int]:
+    return next(s.counters for s in service_status(rig.session, rig.keys) if s.instance == instance)
+
+
+def test_replay_at_max_speed_reproduces_the_live_detections(rig, tmp_path):
+    path = tmp_path / "leak.mcap"
+    # A fresh detector on another rig, fed by the replay only (started now: start-ups run in parallel).
+    other = Rig(rig.hub_endpoint, Keys(rig.keys.rig + "r"), rig.session, tmp_path)
+    rig.procs["replay-target"] = other.start("fault-detector", *DETECTOR, wait=False)  # the fixture ends it
+    # Recorder and detector subscribe before the simulator publishes its first sample: both see
+    # the run from sample 0, so the replayed detector starts its blocks where the live one did.
+    # The controller is up before it too: its start-up (JIT compilation) would starve the 1 kHz stream.
+    rig.start("recorder", f"path={path}", "format=mcap", "flush_interval_s=0.1",
+              'streams=["sensor_raw", "actuator_command", "actuator_state", "fault_dof"]', wait=False)
+    rig.start("fault-detector", *DETECTOR, wait=False)
+    rig.start("controller", wait=False)
+    for name in ("recorder", "fault-detector", "controller"):
+        rig.wait_alive(name, rig.procs[name])
+    dof = rig.collect(rig.keys.fault_dof, FaultStatus)
+    rig.start("simulator", "timing=lockstep", "seed=4")
+    try:
+        assert request(rig.session, rig.keys.command("sim", "load"), {"mass": 163.0}).ok
+        assert request(rig.session, rig.keys.command("sim", "fault"),
+                       {"kind": "leakage", "lpm": 7.0, "dp_pa": 3e6}).ok
+        run = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump*2"}, timeout=5.0)
+        assert run.ok, run.message
+        # The shortest run that detects: the first full 10 s window, plus one more block.
+        live = dof.wait_for(lambda xs: any(m.detected for m in xs) and xs[-1].t >= min(
+            m.t for m in xs if m.detected) + 0.5, 120.0)
+        live_counters = counters(rig, "fault-detector")
+    finally:
+        request(rig.session, rig.keys.command("control", "stop"), {})
+        dof.close()
+        rig.stop("recorder")  # SIGTERM closes the recording
+    stop_processes([rig.procs.pop(n) for n in ("controller", "simulator", "fault-detector")])
+    assert live_counters.get("sequence_gaps", 0) == 0, (live_counters, [(m.t, m.window_t0) for m in live])  # the live detector saw every sample
+    manifest = read_mcap_manifest(path)
+    assert manifest.complete
+    recorded = {n: [m for s, m in iter_messages(path, [n])] for n in manifest.streams}
+    seq = np.array([m.seq for m in recorded["sensor_raw"]])
+    assert seq[0] == 0 and (np.diff(seq) == 1).all(), "the recording holds every sample from the first"
+    assert recorded["fault_dof"][0].window_t0 == recorded["sensor_raw"][0].t
+
+    replayed = other.collect(other.keys.fault_dof, FaultStatus)
+    try:
+        other.wait_alive("fault-detector", other.procs["fault-detector"])
+        t0 = time.perf_counter()
+        result = CliRunner().invoke(app, other.cli_args() + ["replay", str(path), "--speed", "max",
+                                                            "--streams", ",".join(INPUTS)])
+        wall = time.perf_counter() - t0
+        assert result.exit_code == 0, result.output
+        last_t = recorded["sensor_raw"][-1].t
+        # Every live status whose block ended within the recording must come back.
+        expected = [m for m in recorded["fault_dof"] if m.t <= last_t - 0.05]
+        got = replayed.wait_for(lambda xs: len(xs) >= len(expected), 60.0)
+        c = counters(other, "fault-detector")
+    finally:
+        replayed.close()
+        stop_processes([rig.procs.pop("replay-target")])
+    # Nothing lost at --speed max: the detector received every replayed message, without a hole.
+    for name in INPUTS:
+        assert c[f"received:{getattr(other.keys, name)}"] == len(recorded[name]), (name, c)
+    assert c.get("sequence_gaps", 0) == 0
+    assert any(m.detected and m.fault_type == "internal_leakage" for m in expected)
+    strip = {"source"}
+    assert [m.model_dump(exclude=strip) for m in got[:len(expected)]] == [m.model_dump(exclude=strip) for m in expected]
+    span = last_t - recorded["sensor_raw"][0].t
+    print(f"replayed {span:.1f} s of samples in {wall:.1f} s wall ({span / wall:.1f}x)")
