@@ -58,8 +58,8 @@ class Pacer:
         Examples
         --------
         >>> p = Pacer(speed=2.0)
-        >>> p.delay(10.0, wall=100.0), p.delay(11.0, wall=100.1), p.delay(10.5, wall=101.0)
-        (0.0, 0.4, 0.0)
+        >>> p.delay(10.0, wall=100.0), p.delay(11.0, wall=100.25), p.delay(10.5, wall=101.0)
+        (0.0, 0.25, 0.0)
         """
         if self._t0 is None:
             self._t0, self._wall0 = t, wall
