@@ -1,231 +1,210 @@
-"""The fault detector's command join and flow-balance monitor (pure, no transport)."""
+"""The applied command in the sensor samples, and the flow-balance monitor (pure, no transport).
+
+The actuator side reports in sample ``k + 1`` what it applied over sample ``k``'s
+period; the fault detector pairs the two.  The property tests drive the real
+simulator and I/O-bridge services (their command, arm, disarm, trip and step
+code, on a recording stand-in for the Zenoh session) through arbitrary
+hold / late / clamp / rejected / disarm / trip sequences and check that the
+detector's rows carry exactly what the plant or the hardware was given.
+"""
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from eha.codec import decode_strict
 from eha.control.arbiter import DofLatch
 from eha.detection.flow_balance import FlowDecision, FlowDecisionResult, default_model, flow_blocks, flow_estimates
 from eha.detection.simrig import flow_record, simulate
-from eha.safety import CommandGuard, GuardSettings
-from eha.services.fault_detector.flow import FlowMonitor
-from eha.services.fault_detector.join import CommandJoin
-from eha.keys import Keys
-from eha.services.fault_detector.service import FaultDetectorSettings, flow_inputs
+from eha.messages import ActuatorCommand, Request, SensorSample
+from eha.safety import GuardSettings
+from eha.services.fault_detector.flow import FlowMonitor, FlowRows, pair_applied
+from eha.services.fault_detector.service import FaultDetectorService, FaultDetectorSettings
 
 DT = 1e-3
 
 
-def actuator_timeline(n, runs, every, guard=GuardSettings()):
-    """The simulator's loop (services/eha/services/simulator): events in its order and the output it applied.
+class RecordingSession:
+    """Stands in for the Zenoh session of a service: publishers append ``(key, payload)``."""
 
-    ``runs``: ``(arm_at, commands, disarm_at)`` with ``commands`` a list of
-    ``(reply_to, arrives_in, u, sol_y, sol_z)``.  Interval k: sample k is
-    published, an arm, the commands that arrive, a disarm, then the step with
-    the guard output; the state of that output follows (seq k + 1).
-    """
-    g = CommandGuard(guard)
-    arms = {a: None for a, _, _ in runs}
-    disarms = {d for _, _, d in runs}
-    arriving = {}
-    for _, cmds, _ in runs:
-        for c in cmds:
-            arriving.setdefault(c[1], []).append(c)
-    events, applied = [], []
-    for k in range(n):
-        t = k * DT
-        events.append(("sample", k))
-        if k in arms:
-            g.arm(t)
-        for reply_to, _, u, y, z in arriving.get(k, []):
-            events.append(("command", reply_to, u, y, z))
-            g.accept(t, u, y, z)
-        if k in disarms:
-            g.disarm()
-        out = g.output(t)
-        applied.append((out.u, out.sol_y, out.sol_z))
-        if (k + 1) % every == 0:
-            events.append(("state", k + 1, out.u, out.sol_y, out.sol_z, out.armed, out.tripped))
-    return events, applied
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+
+    def declare_publisher(self, key, **_):
+        session = self
+
+        class Publisher:
+            def put(self, payload):
+                session.sent.append((key, bytes(payload)))
+
+        return Publisher()
+
+    def payloads(self, key):
+        return [p for k, p in self.sent if k == key]
 
 
-def feed(join, events):
-    for ev in events:
-        if ev[0] == "sample":
-            join.sample(ev[1], ev[1] * DT, DT, 0.1, 1e6, 2e6)
-        elif ev[0] == "command":
-            join.command(*ev[1:])
-        else:
-            join.state(*ev[1:])
-    return join.pop()
+@functools.cache
+def detector() -> FaultDetectorService:
+    return FaultDetectorService(FaultDetectorSettings(), RecordingSession())
+
+
+def detector_rows(payloads) -> FlowRows:
+    """The rows the flow-balance detector builds from these ``sensor/raw`` payloads."""
+    blocks = detector()._flow_blocks(payloads)
+    assert len(blocks) <= 1
+    return pair_applied(blocks[0][2])[0] if blocks else FlowRows(*[[]] * 8)
 
 
 @st.composite
-def scenarios(draw, lost=True, long_delays=True):
-    """Up to three runs; commands on time, late (in order, as from one publisher) or lost."""
-    every = draw(st.integers(1, 10))
-    runs, k = [], draw(st.integers(0, 30))
-    for _ in range(draw(st.integers(1, 3))):
-        arm = k
-        length = draw(st.integers(2 * every, 120))  # a run shorter than the state period is not seen
-        cmds, last_arrival, j = [], 0, arm
-        while j < arm + length:
-            j += 1
-            # The run's first command arrives in time (else the guard trips before any command:
-            # when exactly is not observable, see CommandJoin).
-            kinds = ["on time"] * 6 + ["late"] + (["lost", "outage"] if lost else [])
-            kind = draw(st.sampled_from(kinds)) if cmds else "on time"
-            if kind in ("lost", "outage"):
-                if kind == "outage":  # long enough for the guard's timeout
-                    j += draw(st.integers(40, 80))
-                continue
-            delay = 0 if kind == "on time" else draw(st.integers(1, 70 if long_delays else 30))
-            last_arrival = max(last_arrival, j + delay)
-            u = draw(st.floats(-8.0, 8.0, allow_nan=False))
-            both = [(True, True)] if cmds else []  # the first one is also valid (accepted)
-            y, z = draw(st.sampled_from([(False, False)] * 4 + [(True, False), (False, True)] + both))
-            cmds.append((j, last_arrival, u, y, z))
-        end = max(j, last_arrival) + 1  # the run's last command: 0 V, on time (the controller's "done")
-        cmds.append((end, end, 0.0, False, False))
-        disarm = end + draw(st.integers(0, 70))
-        runs.append((arm, cmds, disarm))
-        k = disarm + 2 * every + draw(st.integers(0, 40))  # a state reports the disarm before the next arm
-    return runs, every, k + 60
+def actuator_events(draw, n_max=160):
+    """Per step: the events between publishing sample k and stepping over it."""
+    n = draw(st.integers(2, n_max))
+    steps, newest = [], -1
+    for k in range(n):
+        events = []
+        for _ in range(draw(st.integers(0, 3))):
+            kind = draw(st.sampled_from(["command"] * 8 + ["arm", "disarm", "trip", "nothing"]))
+            if kind == "command":
+                # On time (answers k), late (an older sample: held before), or without reply_to.
+                reply_to = draw(st.one_of(st.just(k), st.integers(max(0, k - 20), k), st.none()))
+                u = draw(st.floats(-9.0, 9.0, allow_nan=False))  # beyond 6.4 V: clamped
+                y, z = draw(st.sampled_from([(False, False)] * 3 + [(True, False), (False, True), (True, True)]))
+                events.append(("command", reply_to, u, y, z))
+            elif kind != "nothing":
+                events.append((kind,))
+        steps.append(events)
+    lost = draw(st.sets(st.integers(0, n - 1), max_size=n // 5))  # samples the transport loses
+    return steps, lost
 
 
-@settings(max_examples=150, deadline=None)
-@given(scenarios())
-def test_join_reproduces_the_applied_output_in_actuator_order(case):
-    runs, every, n = case
-    events, applied = actuator_timeline(n, runs, every)
-    rows = feed(CommandJoin(), events)
-    assert len(rows) >= n - 1 - 50
-    np.testing.assert_array_equal(rows.seq, np.arange(len(rows)))
-    want = np.array(applied[:len(rows)], dtype=object)
-    np.testing.assert_array_equal(rows.u, want[:, 0].astype(float))
-    np.testing.assert_array_equal(rows.sol_y, want[:, 1].astype(bool))
-    np.testing.assert_array_equal(rows.sol_z, want[:, 2].astype(bool))
+def expected_reply_to(guard, accepted_before, reply_to, held):
+    """The guard accepted the command iff its counter moved: then it is the one held."""
+    return reply_to if guard.counters["accepted"] > accepted_before else held
 
 
 @settings(max_examples=80, deadline=None)
-@given(scenarios(), st.data())
-def test_states_arriving_late_give_the_same_rows(case, data):
-    runs, every, n = case
-    events, _ = actuator_timeline(n, runs, every)
-    want = feed(CommandJoin(), events)
-    # Each state moved behind up to 30 later samples (states stay in order among themselves).
-    samples = [e for e in events if e[0] != "state"]
-    moved, last = [], 0
-    for e in events:
-        if e[0] == "state":
-            last = max(last, e[1] + data.draw(st.integers(0, 30)))
-            moved.append((last, e))
-    out, i = [], 0
-    for e in samples:
-        out.append(e)
-        if e[0] == "sample":
-            while i < len(moved) and moved[i][0] <= e[1]:
-                out.append(moved[i][1])
-                i += 1
-    got = feed(CommandJoin(), out)
-    m = min(len(got), len(want))
-    assert m >= n - 1 - 50 - 30
-    for name in ("seq", "u", "sol_y", "sol_z"):
-        np.testing.assert_array_equal(getattr(got, name)[:m], getattr(want, name)[:m])
+@given(actuator_events(n_max=120))
+def test_the_detector_sees_exactly_what_the_simulator_applied(case):
+    from eha.services.simulator.service import SimulatorService, SimulatorSettings
+
+    steps, lost = case
+    bus = RecordingSession()
+    # A short timeout: trips from missing commands happen within a few steps.
+    sim = SimulatorService(SimulatorSettings(timing="free", guard=GuardSettings(timeout_s=0.004)), bus)
+    applied, guard_after, held_reply, held = [], [], [], None
+    sim.plant.step = lambda t, dt, u, y, z: applied.append((u, y, z))  # what the plant was given
+    for k, events in enumerate(steps):
+        with sim._lock:
+            sim.publish(sim.keys.sensor_raw, sim._sample())
+        for ev in events:
+            if ev[0] == "command":
+                before = sim.guard.counters["accepted"]
+                sim._on_command(ActuatorCommand(source="c", seq=k, t=k * DT, u=ev[2], sol_y=ev[3], sol_z=ev[4],
+                                                reply_to=ev[1]))
+                held = expected_reply_to(sim.guard, before, ev[1], held)
+            elif ev[0] == "arm":
+                sim._cmd_arm(Request())
+                held = None
+            elif ev[0] == "disarm":
+                sim._cmd_disarm(Request())
+            else:  # the lock-step wait timing out
+                with sim._lock:
+                    sim.guard.trip("no command")
+        sim._step(k)
+        guard_after.append((sim.guard.armed, sim.guard.tripped))
+        held_reply.append(held if sim.guard.armed and not sim.guard.tripped else None)
+    payloads = bus.payloads(sim.keys.sensor_raw)
+    assert len(payloads) == len(steps)
+    samples = [decode_strict(SensorSample, p) for p in payloads]
+    for s in samples[1:]:  # the guard report of sample k + 1 is the state after step k
+        k = s.seq - 1
+        assert (s.applied_u, s.applied_sol_y, s.applied_sol_z) == applied[k]
+        assert (s.armed, s.tripped) == guard_after[k]
+        assert s.applied_reply_to == held_reply[k]
+        assert abs(s.applied_u) <= 6.4 and not (s.applied_sol_y and s.applied_sol_z)
+        if not s.armed or s.tripped:
+            assert (s.applied_u, s.applied_sol_y, s.applied_sol_z) == (0.0, False, False)
+    assert (samples[0].applied_u, samples[0].armed) == (0.0, False)  # no step before the first sample
+
+    rows = detector_rows([p for k, p in enumerate(payloads) if k not in lost])
+    delivered = set(range(len(steps))) - lost
+    want = [k for k in range(len(steps) - 1) if k in delivered and k + 1 in delivered]
+    assert rows.seq.tolist() == want
+    got = list(zip(rows.u.tolist(), rows.sol_y.tolist(), rows.sol_z.tolist()))
+    assert got == [applied[k] for k in want]
 
 
-@settings(max_examples=80, deadline=None)
-@given(scenarios(lost=False, long_delays=False))
-def test_without_states_the_guard_timeout_is_replayed(case):
-    # No ActuatorState at all (e.g. an actuator side that does not publish them): arming is
-    # seen from the commands, disarming and trips from the guard's timeout.
-    runs, every, n = case
-    events, applied = actuator_timeline(n, runs, every)
-    rows = feed(CommandJoin(), [e for e in events if e[0] != "state"])
-    assert len(rows) >= n - 1 - 50
-    want = np.array(applied[:len(rows)], dtype=object)
-    np.testing.assert_array_equal(rows.u, want[:, 0].astype(float))
-    np.testing.assert_array_equal(rows.sol_y, want[:, 1].astype(bool))
+@settings(max_examples=30, deadline=None)
+@given(actuator_events(n_max=60))
+def test_the_detector_sees_exactly_what_the_io_bridge_wrote(case):
+    from eha.services.io_bridge.service import IoBridgeService, IoBridgeSettings
+
+    steps, lost = case
+    bus = RecordingSession()
+    bridge = IoBridgeService(IoBridgeSettings(fake={"source": "static", "realtime": False}), bus)
+    bridge.hw.configure()
+    bridge.hw.activate()
+    written = []
+    write = bridge.hw.write
+
+    def recording_write(outputs):
+        applied = write(outputs)
+        written.append((applied.u, applied.sol_y, applied.sol_z))
+        return applied
+
+    bridge.hw.write = recording_write
+    try:
+        for k, events in enumerate(steps):
+            bridge._read()
+            for ev in events:
+                if ev[0] == "command":
+                    bridge._on_command(ActuatorCommand(source="c", seq=k, t=k * DT, u=ev[2], sol_y=ev[3],
+                                                       sol_z=ev[4], reply_to=ev[1]))
+                elif ev[0] == "arm":
+                    bridge._cmd_arm(Request())
+                elif ev[0] == "disarm":
+                    bridge._cmd_disarm(Request())
+                else:  # a hardware error trips the guard the same way
+                    with bridge._lock:
+                        bridge.guard.trip("hardware")
+            bridge._apply()
+    finally:
+        bridge.hw.deactivate()
+        bridge.hw.close()
+    payloads = bus.payloads(bridge.keys.sensor_raw)
+    assert len(payloads) == len(steps)
+    rows = detector_rows([p for k, p in enumerate(payloads) if k not in lost])
+    delivered = set(range(len(steps))) - lost
+    want = [k for k in range(len(steps) - 1) if k in delivered and k + 1 in delivered]
+    assert rows.seq.tolist() == want
+    assert list(zip(rows.u.tolist(), rows.sol_y.tolist(), rows.sol_z.tolist())) == [written[k] for k in want]
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.integers(1, 8), st.data())
-def test_command_grace_absorbs_a_path_skew_of_that_many_samples(grace, data):
-    # Lock-step-like: the actuator applies every command to its own sample; the detector
-    # receives each command up to `grace` samples late (in order).
-    cmds = [(j, j, data.draw(st.floats(-6.0, 6.0, allow_nan=False)), False, j % 40 < 20) for j in range(6, 300)]
-    cmds.append((300, 300, 0.0, False, False))  # the controller's "done", then the disarm
-    events, applied = actuator_timeline(340, [(5, cmds, 301)], 10)
-    moved, last, out = [], 0, []
-    for e in events:
-        if e[0] == "command":
-            last = max(last, e[1] + data.draw(st.integers(0, grace)))
-            moved.append((last, e))
-    i = 0
-    for e in events:
-        if e[0] == "command":
-            continue
-        out.append(e)
-        if e[0] == "sample":
-            while i < len(moved) and moved[i][0] <= e[1]:
-                out.append(moved[i][1])
-                i += 1
-    rows = feed(CommandJoin(grace=grace), out)
-    want = np.array(applied[:len(rows)], dtype=object)
-    assert len(rows) >= 340 - 1 - 50
-    np.testing.assert_array_equal(rows.u, want[:, 0].astype(float))
-    np.testing.assert_array_equal(rows.sol_z, want[:, 2].astype(bool))
+def test_pairing_takes_the_command_from_the_next_sample_and_keeps_the_newest_waiting():
+    s = FlowRows(seq=[3, 4, 5, 7, 8], t=[0.3, 0.4, 0.5, 0.7, 0.8], x=[1, 2, 3, 4, 5], p_a=[0] * 5, p_b=[0] * 5,
+                 u=[9, 1, 2, 3, 4], sol_y=[0, 1, 0, 0, 1], sol_z=[0] * 5)
+    rows, rest = pair_applied(s)
+    assert rows.seq.tolist() == [3, 4, 7]  # 5 has lost its successor 6
+    assert rows.x.tolist() == [1, 2, 4] and rows.u.tolist() == [1, 2, 4] and rows.sol_y.tolist() == [1, 0, 1]
+    assert rest.seq.tolist() == [8]
 
 
-def test_late_command_is_counted_and_the_previous_one_held():
-    j = CommandJoin()
-    j.state(0, 0.0, False, False, True, False)
-    j.sample(0, 0.0, DT, 0.1, 1e6, 1e6)
-    j.command(0, 1.0, True, False)
-    j.sample(1, DT, DT, 0.1, 1e6, 1e6)
-    j.sample(2, 2 * DT, DT, 0.1, 1e6, 1e6)  # no command for 1 before sample 2
-    j.command(1, 2.0, False, False)  # late: held 1.0 V over sample 1
-    j.command(2, 9.0, False, True)  # clamped to 6.4 V
-    j.command(3, 3.0, True, True)  # both solenoids: the guard rejects it
-    j.sample(3, 3 * DT, DT, 0.1, 1e6, 1e6)
-    j.sample(4, 4 * DT, DT, 0.1, 1e6, 1e6)
-    j.state(5, 6.4, False, True, True, False)  # exact output over sample 4
-    rows = j.pop()
-    assert rows.seq.tolist() == [0, 1, 2, 3]
-    assert rows.u.tolist() == [1.0, 1.0, 6.4, 6.4]
-    assert rows.sol_y.tolist() == [True, True, False, False]
-    assert rows.sol_z.tolist() == [False, False, True, True]
-    assert j.counters["late_commands"] == 1 and j.counters["rejected_commands"] == 1
-    assert j.counters["held_samples"] == 2  # samples 1 and 3
+def test_monitor_waits_for_the_successor_across_blocks_and_drops_stale_samples():
+    mon = FlowMonitor(default_model())
 
+    def block(seqs):
+        n = len(seqs)
+        return FlowRows(seqs, np.asarray(seqs) * DT, [0.1] * n, [1e6] * n, [1e6] * n, [0.0] * n, [0] * n, [0] * n)
 
-def test_disarmed_output_is_safe_whatever_the_commands():
-    j = CommandJoin()
-    j.state(0, 0.0, False, False, False, False)
-    for k in range(30):
-        j.sample(k, k * DT, DT, 0.1, 1e6, 1e6)
-        j.command(k, 3.0, True, False)
-        if (k + 1) % 10 == 0:
-            j.state(k + 1, 0.0, False, False, False, False)
-    rows = j.pop()
-    assert len(rows) == 29 and not rows.u.any() and not rows.sol_y.any()
-
-
-def test_a_sample_waits_for_the_state_of_its_step():
-    j = CommandJoin(state_wait=5)
-    j.state(10, 0.0, False, False, True, False)
-    for k in range(10, 14):
-        j.sample(k, k * DT, DT, 0.1, 1e6, 1e6)
-        j.command(k, 1.0, False, False)
-    assert len(j.pop()) == 0  # sample 10 waits for a state >= 11 (or 5 more samples)
-    for k in range(14, 17):
-        j.sample(k, k * DT, DT, 0.1, 1e6, 1e6)
-    assert j.pop().seq.tolist() == [10]  # 16 >= 10 + 1 + 5
-    j.state(20, 1.0, False, False, True, False)
-    assert j.pop().seq.tolist() == [11, 12, 13, 14, 15]
+    mon.push("sim", DT, block([0, 1, 2]))
+    assert mon._waiting.seq.tolist() == [2]
+    mon.push("sim", DT, block([2, 1, 3]))
+    assert mon.stale == 2 and mon.gaps == 0 and mon._next_seq == 3
 
 
 # -- the flow monitor against the batch estimate -----------------------------------------------
@@ -235,19 +214,21 @@ def record():
     return flow_record(r)
 
 
-def stream(mon, rec, skip=(), every=10, source="sim"):
-    """Messages in the simulator's order: sample k, the command for k (on time), state k + 1."""
+def samples_of(rec, lo, hi, skip=()):
+    """The simulator's samples lo..hi-1: sample k reports the command applied over k - 1."""
+    k = np.array([i for i in range(lo, hi) if i not in skip])
+    prev = np.maximum(k - 1, 0)
+    u = np.where(k > 0, rec["u"][prev], 0.0)
+    return FlowRows(k, k * DT, rec["x"][k], rec["p_a"][k], rec["p_b"][k], u,
+                    rec["sol_y"][prev] & (k > 0), rec["sol_z"][prev] & (k > 0))
+
+
+def stream(mon, rec, skip=(), source="sim", lo=0, hi=None, block=200):
+    hi = rec["u"].size if hi is None else hi
     out = []
-    n = rec["u"].size
-    for k in range(n):
-        if k not in skip:
-            mon.sample(source, k, k * DT, DT, rec["x"][k], rec["p_a"][k], rec["p_b"][k])
-        mon.command(k, rec["u"][k], rec["sol_y"][k], rec["sol_z"][k])
-        if (k + 1) % every == 0:
-            mon.state(source, k + 1, rec["u"][k], rec["sol_y"][k], rec["sol_z"][k], True, False)
-        if k % 200 == 199:
-            out += mon.process()
-    return out + mon.process()
+    for b in range(lo, hi, block):
+        out += mon.push(source, DT, samples_of(rec, b, min(b + block, hi), skip))
+    return out
 
 
 def batch(rec, lo, hi, model):
@@ -281,7 +262,7 @@ def test_a_gap_restarts_on_the_samples_after_it(record):
     mon = FlowMonitor(model)
     got = stream(mon, record, skip=range(3000, 3004))
     assert mon.gaps == 1
-    before, _ = batch(record, 0, 3000 - 1, model)
+    before, _ = batch(record, 0, 3000 - 1, model)  # row 2999 lost its successor
     after, dec = batch(record, 3004, record["u"].size - 1, model)
     assert len(got) == len(before) + len(after)
     for m, e, d in zip(got[len(before):], after, dec):
@@ -292,20 +273,13 @@ def test_a_gap_restarts_on_the_samples_after_it(record):
 def test_dormant_holds_the_status_and_activate_restarts(record):
     mon = FlowMonitor(default_model())
     n = 12000
-    part = {k: v[:n] for k, v in record.items()}
-    first = stream(mon, part)
+    first = stream(mon, record, hi=n)
     mon.set_dormant()
     held = mon.dormant_status()
     assert held.dormant and held.dof == first[-1].dof and held.t == first[-1].t
-    for k in range(n, n + 2000):
-        mon.sample("sim", k, k * DT, DT, record["x"][k], record["p_a"][k], record["p_b"][k])
-    assert mon.process() == []
+    assert stream(mon, record, lo=n, hi=n + 2000) == []
     mon.activate()
-    out = []
-    for k in range(n + 2000, n + 4000):
-        mon.sample("sim", k, k * DT, DT, record["x"][k], record["p_a"][k], record["p_b"][k])
-        mon.command(k, record["u"][k], record["sol_y"][k], record["sol_z"][k])
-        out += mon.process()
+    out = stream(mon, record, lo=n + 2000, hi=n + 4000)
     assert out and all(m.window_t0 >= (n + 2000) * DT - 1e-9 and not m.detected for m in out)
 
 
@@ -328,15 +302,3 @@ def test_settings_default_to_the_flow_balance():
     assert s.method == "flow_balance" and s.flow_calibration == ""
     with pytest.raises(ValueError):
         FaultDetectorSettings(method="kalman")
-
-
-def test_the_flow_subscription_matches_exactly_its_three_keys():
-    import zenoh
-
-    keys = Keys("bench2")
-    pattern = zenoh.KeyExpr(flow_inputs(keys))
-    streams = [name for name, v in vars(Keys).items() if isinstance(v, property)]
-    matched = {name for name in streams if pattern.intersects(zenoh.KeyExpr(getattr(keys, name)))}
-    assert matched == {"sensor_raw", "actuator_command", "actuator_state"}
-    for other in (keys.command("actuator", "arm"), keys.status("simulator"), keys.alive("simulator")):
-        assert not pattern.intersects(zenoh.KeyExpr(other))

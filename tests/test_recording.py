@@ -23,6 +23,7 @@ from eha.messages import (
     DenoisedSample,
     FaultStatus,
     JoystickSample,
+    SCHEMA_VERSION,
     PlantTruth,
     SensorSample,
 )
@@ -106,7 +107,7 @@ def test_manifest_is_json_with_counts_and_versions(tmp_path):
     assert data["format"] == "eha-recording" and data["rig"] == "bench" and data["complete"] is True
     assert data["started"] == T0 and data["ended"] == T1
     raw = data["streams"]["sensor_raw"]
-    assert raw["schema"] == "sensor.sample" and raw["version"] == 1 and raw["count"] == 3
+    assert raw["schema"] == "sensor.sample" and raw["version"] == SCHEMA_VERSION and raw["count"] == 3
     assert raw["files"][0]["file"] == "sensor_raw.csv"
     assert read_manifest(tmp_path / "rec").dropped == 0
 
@@ -115,7 +116,8 @@ def test_csv_is_readable_without_this_package(tmp_path):
     record(tmp_path / "rec", {"sensor_raw": [examples(k)["sensor_raw"] for k in range(3)]})
     with open(tmp_path / "rec" / "sensor_raw.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == ["source", "seq", "t", "p_a", "p_b", "x", "adc_a", "adc_b", "encoder", "dt"]
+    assert list(rows[0]) == ["source", "seq", "t", "p_a", "p_b", "x", "adc_a", "adc_b", "encoder", "dt", "applied_u",
+                            "applied_sol_y", "applied_sol_z", "applied_reply_to", "armed", "tripped"]
     assert rows[1]["adc_b"] == "" and rows[2]["adc_b"] == "7" and float(rows[2]["p_b"]) == 6e5 - 2 / 3
 
 

@@ -18,7 +18,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 
 def _finite(value: float) -> float:
@@ -58,7 +58,15 @@ class Sample(Message):
 
 
 class SensorSample(Sample):
-    """Pressures and rod position as measured (I/O bridge) or simulated (simulator)."""
+    """Pressures and rod position as measured (I/O bridge) or simulated (simulator), with the
+    actuator output applied in the step that ended at this sample and the guard state after it.
+
+    Sample ``k`` carries what the actuator side applied after publishing sample ``k - 1``
+    and before taking sample ``k`` (simulator: over ``[t_(k-1), t_k)``; I/O bridge:
+    written at the deadline after sample ``k - 1``), after hold, clamp and trip. The
+    command applied over sample ``k``'s own period is therefore in sample ``k + 1``.
+    The defaults are the safe state of a disarmed guard (a publisher that drives nothing).
+    """
 
     SCHEMA: ClassVar[str] = "sensor.sample"
     p_a: Finite = Field(description="cap-side pressure [Pa]")
@@ -68,6 +76,15 @@ class SensorSample(Sample):
     adc_b: int | None = Field(default=None, description="raw ADC code, channel B")
     encoder: int | None = Field(default=None, description="raw encoder count")
     dt: Annotated[float, Field(gt=0)] = Field(description="nominal sample period [s]")
+    applied_u: Finite = Field(default=0.0, description="motor voltage applied in the step before this "
+                              "sample, after the guard's clamp, hold and trip [V]")
+    applied_sol_y: bool = Field(default=False, description="solenoid Y as applied in that step")
+    applied_sol_z: bool = Field(default=False, description="solenoid Z as applied in that step")
+    applied_reply_to: NonNegInt | None = Field(
+        default=None, description="reply_to of the command applied in that step (None: the safe state, or "
+        "a command without reply_to); below seq - 1: an older command was held")
+    armed: bool = Field(default=False, description="guard armed after that step")
+    tripped: bool = Field(default=False, description="guard tripped (latched safe state) after that step")
 
 
 class DenoisedSample(Sample):

@@ -18,7 +18,7 @@ from eha.conditioning.streaming import StreamingDenoiser
 
 from eha.client import request, service_status
 from eha.codec import encode
-from eha.messages import DenoisedSample, Request, SensorSample
+from eha.messages import SCHEMA_VERSION, DenoisedSample, Request, SensorSample
 from eha.services.denoiser.pipeline import ConditioningConfig, ConditioningPipeline, SampleLimits, bad_sample_reason
 
 pytestmark = pytest.mark.integration
@@ -47,7 +47,7 @@ def payload(source: str, seq: int, t: float, p_a: float, p_b: float, x: float) -
     if np.isfinite([p_a, p_b, x]).all():
         return encode(SensorSample(source=source, seq=seq, t=t, p_a=p_a, p_b=p_b, x=x, dt=DT))
     # pydantic refuses to build a NaN sample: write the map as a faulty bridge would.
-    return msgpack.packb({"schema": "sensor.sample", "version": 1, "source": source, "seq": seq, "t": t,
+    return msgpack.packb({"schema": "sensor.sample", "version": SCHEMA_VERSION, "source": source, "seq": seq, "t": t,
                           "p_a": p_a, "p_b": p_b, "x": x, "dt": DT})
 
 

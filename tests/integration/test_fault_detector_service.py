@@ -186,10 +186,7 @@ def test_flow_balance_detects_a_leak_injected_into_the_closed_loop(det):
     dof = rig.collect(rig.keys.fault_dof, FaultStatus)
     status = rig.collect(rig.keys.control_status, ControlStatus)
     try:
-        # Lock-step applies every command to its own sample: a path skew of a few samples between
-        # the command and sensor streams is tolerated (command_grace, docs/services.md).
-        rig.start("fault-detector", "method=flow_balance", "instance=fd-flow", "batch_s=0.01", "command_grace=5",
-                  wait=False)
+        rig.start("fault-detector", "method=flow_balance", "instance=fd-flow", "batch_s=0.01", wait=False)
         rig.wait_alive("fd-flow", rig.procs["fault-detector"])
         assert request(rig.session, rig.keys.command("sim", "load"), {"mass": 163.0}).ok
         ack = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump*2"}, timeout=5.0)
@@ -232,41 +229,45 @@ def test_flow_balance_detects_a_leak_injected_into_the_closed_loop(det):
     hits = [m for m in flow if hit(m)]
     assert hits and hits[0].t <= t_fault + 15.0, [(m.t, m.fault_type, m.indicators) for m in flow[-12:]]
     assert hits[0].detected and hits[0].dof == pytest.approx(float(default_model().dof(hits[0].indicators["leak_lpm"])))
-    c = counters_of(rig, "fd-flow")
-    assert c["join_exact_from_state"] > 0
-    # The join's answer equals the guard output the simulator reported (every 10th sample).
-    assert c.get("join_state_mismatch", 0) <= 0.02 * c["join_exact_from_state"]
-    if c.get("sequence_gaps", 0) == 0:
-        assert_equals_batch(flow, raw.snapshot(), cmds.snapshot())
+    samples = raw.snapshot()
+    assert_applied_is_the_controllers_command(samples, cmds.snapshot())
+    if counters_of(rig, "fd-flow").get("sequence_gaps", 0) == 0:
+        assert_equals_batch(flow, samples)
 
 
 def counters_of(rig, instance):
     return next(s.counters for s in service_status(rig.session, rig.keys) if s.instance == instance)
 
 
-def assert_equals_batch(flow, samples, commands):
+def assert_applied_is_the_controllers_command(samples, commands):
+    """Each sample reports the command it answered (lock-step: no hold), clamped by the guard."""
+    by_reply = {c.reply_to: c for c in commands}
+    armed = [m for m in samples if m.armed and not m.tripped and m.applied_reply_to is not None]
+    assert len(armed) > 1000
+    for m in armed:
+        assert m.applied_reply_to == m.seq - 1
+        c = by_reply.get(m.applied_reply_to)
+        if c is not None:  # the test session may have lost it
+            assert m.applied_u == max(-6.4, min(6.4, c.u)) and (m.applied_sol_y, m.applied_sol_z) == (c.sol_y, c.sol_z)
+
+
+def assert_equals_batch(flow, samples):
     """Published estimates = the batch flow balance of the same samples, where all were recorded.
 
-    In lock-step every armed step applies the command answering its sample; the
-    guard's output is 0 V otherwise.  The test session may lose a few messages
-    under load (and the detector too, a restart): then the comparison is not
-    possible and only the checks above stand (the unit tests compare streaming
-    and batch exactly).
+    Row k is sample k with the command sample k + 1 reports as applied over it.
+    The test session may lose a few messages under load (and the detector too, a
+    restart): then the comparison is not possible and only the checks above stand
+    (the unit tests compare streaming and batch exactly).
     """
     model = default_model()
     t_start = flow[0].window_t0
     xs = [m for m in samples if m.t >= t_start - 1e-9]
     seq = np.array([m.seq for m in xs])
-    by_reply = {c.reply_to: c for c in commands}
-    replies = sorted(by_reply)
-    complete = (seq.size and abs(xs[0].t - t_start) < 1e-9 and np.all(np.diff(seq) == 1) and replies
-                and len(replies) == replies[-1] - replies[0] + 1)
-    if not complete:
+    if not (seq.size > 1 and abs(xs[0].t - t_start) < 1e-9 and np.all(np.diff(seq) == 1)):
         return
-    safe = ActuatorCommand(source="-", seq=0, t=0.0, u=0.0)
-    cmd = [by_reply.get(k, safe) for k in seq]
-    cols = ([c.u for c in cmd], [c.sol_y for c in cmd], [c.sol_z for c in cmd],
-            [m.x for m in xs], [m.p_a for m in xs], [m.p_b for m in xs])
+    rows, nxt = xs[:-1], xs[1:]
+    cols = ([m.applied_u for m in nxt], [m.applied_sol_y for m in nxt], [m.applied_sol_z for m in nxt],
+            [m.x for m in rows], [m.p_a for m in rows], [m.p_b for m in rows])
     est = flow_estimates(flow_blocks(*cols, xs[0].dt, model.settings, t0=xs[0].t), model.settings)
     dec = FlowDecision(model).run(est)
     by_t = {round(e.t, 6): (e, d) for e, d in zip(est, dec)}
@@ -275,10 +276,8 @@ def assert_equals_batch(flow, samples, commands):
         if round(m.t, 6) not in by_t:
             continue
         e, d = by_t[round(m.t, 6)]
-        # Equal up to the few samples whose command reached the detector out of order.
-        assert (m.detected, m.fault_type) == (d.detected, d.fault_type)
-        assert m.dof == pytest.approx(d.dof, abs=0.01)
+        assert (m.detected, m.fault_type, m.dof) == (d.detected, d.fault_type, d.dof)
         if e.ready:
-            assert m.indicators["leak_lpm"] == pytest.approx(e.leak_lpm, abs=0.02)
+            assert m.indicators["leak_lpm"] == pytest.approx(e.leak_lpm, rel=1e-9, abs=1e-9)
         compared += 1
     assert compared >= len(flow) - 2

@@ -16,7 +16,7 @@ from eha.cli.main import app
 from eha.client import request, service_status
 from eha.codec import decode_strict, encode
 from eha.control.catalog import resolve_profile
-from eha.messages import Ack, ActuatorState, ControlStatus, PlantTruth, SensorSample
+from eha.messages import SCHEMA_VERSION, Ack, ActuatorState, ControlStatus, PlantTruth, SensorSample
 from eha.plant import PlantParams
 from eha.sim.closed_loop import run_closed_loop
 
@@ -90,7 +90,7 @@ def test_malformed_payloads_are_counted_and_dropped(loop):
     keys = loop.keys
     garbage = [bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 80))) for _ in range(40)]
     garbage += [msgpack.packb(x) for x in ([1, 2], {"schema": "actuator.command"}, {"u": float("nan")}, "x", None)]
-    nan_cmd = msgpack.packb({"schema": "actuator.command", "version": 1, "source": "evil", "seq": 1,
+    nan_cmd = msgpack.packb({"schema": "actuator.command", "version": SCHEMA_VERSION, "source": "evil", "seq": 1,
                              "t": 0.0, "u": float("nan"), "sol_y": True, "sol_z": True})
     garbage.append(nan_cmd)
     before = {s.instance: s.counters for s in service_status(loop.session, keys)}

@@ -8,9 +8,8 @@ same run, the share of the idle process over the same wall time.
 
 ``--method fractal`` (thesis DoF) takes ``sensor/denoised`` or ``sensor/raw``
 (``--input``); ``--method flow_balance`` (the service default) takes
-``sensor/raw`` plus, per sample, the ``actuator/command`` that answers it and
-an ``actuator/state`` every 10 samples, as the simulator and controller
-publish them.
+``sensor/raw`` with the applied command in every sample, as the simulator
+publishes it.
 
 Usage::
 
@@ -34,7 +33,7 @@ import numpy as np
 from eha.client import alive_services, service_status
 from eha.codec import encode
 from eha.keys import Keys
-from eha.messages import ActuatorCommand, ActuatorState, DenoisedSample, FaultStatus, SensorSample
+from eha.messages import DenoisedSample, FaultStatus, SensorSample
 from eha.zenoh_config import ZenohSettings, hub_settings, to_zenoh_config
 
 
@@ -65,23 +64,15 @@ def main(argv=None):
     rng = np.random.default_rng(0)
     p = 1e6 + 3e5 * np.sin(2 * np.pi * 0.25 * np.arange(n) * dt) + 3e4 * rng.standard_normal(n)
     key = keys.sensor_raw if args.input == "raw" or flow else keys.sensor_denoised
-    extra = [[] for _ in range(n)]  # (key, payload) published right after sample k
     if args.input == "raw" or flow:
         payloads = [encode(SensorSample(source="bench", seq=k, t=k * dt, p_a=1e6, p_b=float(p[k]), x=0.1,
-                                        dt=dt)) for k in range(n)]
+                                        dt=dt, applied_u=0.5, applied_sol_y=True, applied_reply_to=k - 1 if k else None,
+                                        armed=True)) for k in range(n)]
     else:
         payloads = [encode(DenoisedSample(source="bench", seq=k, t=k * dt, p_a=1e6, p_b=float(p[k]), x=0.1,
                                           velocity=0.0, acceleration=0.0, jerk=0.0, delay=0))
                     for k in range(n)]
-    if flow:
-        for k in range(n):
-            extra[k].append((keys.actuator_command, encode(ActuatorCommand(
-                source="bench", seq=k, t=k * dt, u=0.5, sol_y=True, sol_z=False, reply_to=k))))
-            if k % 10 == 0:
-                extra[k].append((keys.actuator_state, encode(ActuatorState(
-                    source="bench", seq=k, t=k * dt, u=0.5, sol_y=True, sol_z=False, armed=True,
-                    tripped=False))))
-    sub_keys = [key] + ([keys.actuator_command, keys.actuator_state] if flow else [])
+    sub_keys = [key]
     try:
         pubs = {k: session.declare_publisher(k) for k in sub_keys}
 
@@ -97,8 +88,6 @@ def main(argv=None):
                 while time.monotonic() < target:
                     time.sleep(max(0.0, min(0.001, target - time.monotonic())))
                 pubs[key].put(payload)
-                for k2, extra_payload in extra[k]:
-                    pubs[k2].put(extra_payload)
             time.sleep(0.5)
             wall = time.monotonic() - w0
             return (cpu_seconds(proc.pid) - c0) / wall, idle, wall
@@ -130,7 +119,7 @@ def main(argv=None):
             proc.terminate()
             proc.wait(10)
         statuses = [FaultStatus.model_validate(__import__("msgpack").unpackb(b)) for b in got[-1:]]
-        what = "flow_balance (sensor/raw + actuator/command + actuator/state)" if flow else \
+        what = "flow_balance (sensor/raw)" if flow else \
             f"fractal, input {args.input}"
         print(f"{what}: {n} samples at {args.rate:g} Hz over {wall:.1f} s; "
               f"CPU {100 * busy:.1f} % of a core (idle {100 * idle:.1f} %); bare subscriber of the same keys "

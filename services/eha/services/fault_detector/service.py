@@ -5,13 +5,11 @@ Two methods, selected by the setting ``method``:
 ``flow_balance`` (default)
     The volumetric balance of the closed chamber
     (:mod:`eha.detection.flow_balance`): subscribes ``sensor/raw``
-    (:class:`~eha.messages.SensorSample`), ``actuator/command``
-    (:class:`~eha.messages.ActuatorCommand`) and ``actuator/state``
-    (:class:`~eha.messages.ActuatorState`), joins every sample with the command
-    the actuator applied over it (:mod:`eha.services.fault_detector.join`) and
-    publishes one :class:`~eha.messages.FaultStatus` per completed block
-    (every 0.5 s), see :mod:`eha.services.fault_detector.flow`.  The three
-    keys share one arrival-ordered queue: the join needs their order of arrival.
+    (:class:`~eha.messages.SensorSample`, which carries the command the
+    actuator side applied, after hold, clamp and trip), pairs every sample
+    with the command applied over its period (reported by the next sample)
+    and publishes one :class:`~eha.messages.FaultStatus` per completed block
+    (every 0.5 s), see :mod:`eha.services.fault_detector.flow`.
 ``fractal``
     The fractal/wavelet DoF of thesis chapter 4: subscribes ``sensor/denoised``
     (:class:`~eha.messages.DenoisedSample`, the denoiser's output; default) or
@@ -52,11 +50,10 @@ from pydantic import Field
 
 from eha.detection.dof import DegreeOfFault
 from eha.detection.flow_balance import FlowBalanceModel, default_model
-from eha.messages import ActuatorCommand, ActuatorState, DenoisedSample, Request, SensorSample
-from eha.safety import GuardSettings
+from eha.messages import DenoisedSample, Request, SensorSample
 from eha.service import Service, service_main
 from eha.services.denoiser.pipeline import SampleLimits, bad_sample_reason
-from eha.services.fault_detector.flow import FlowMonitor
+from eha.services.fault_detector.flow import FlowMonitor, FlowRows
 from eha.services.fault_detector.monitor import FaultMonitor
 from eha.settings import ServiceSettings
 
@@ -80,30 +77,12 @@ def load_flow_model(path: str) -> FlowBalanceModel:
     return default_model()
 
 
-def flow_inputs(keys) -> str:
-    """One key expression for ``sensor/raw``, ``actuator/command`` and ``actuator/state``.
-
-    ``eha/<rig>/$*or/$*a$*``: domains ending in "or" (sensor, actuator), signals
-    containing an "a" (raw, command, state; not denoised).  It keeps the
-    1 kHz streams the join does not need (``sensor/denoised``,
-    ``control/status``) out of the channel; a test checks it against every
-    data key of :class:`eha.keys.Keys`, and the worker filters by key anyway.
-    """
-    return keys.sensor_raw.rsplit("/", 2)[0] + "/$*or/$*a$*"
-
-
 class FaultDetectorSettings(ServiceSettings):
     method: Literal["flow_balance", "fractal"] = Field(
-        default="flow_balance", description="flow_balance: closed-chamber volume balance (sensor/raw + "
-        "actuator/command + actuator/state); fractal: the fractal/wavelet DoF of thesis ch. 4")
+        default="flow_balance", description="flow_balance: closed-chamber volume balance (sensor/raw with "
+        "the applied command it carries); fractal: the fractal/wavelet DoF of thesis ch. 4")
     flow_calibration: str = Field(
         default="", description="flow_balance: calibration JSON (empty: packaged simulated rig)")
-    guard: GuardSettings = Field(
-        default_factory=GuardSettings, description="flow_balance: the actuator guard's u_limit and timeout_s")
-    state_wait: int = Field(default=50, ge=1, description="flow_balance: samples to wait for the "
-                            "actuator/state of a sample's step before joining without it")
-    command_grace: int = Field(default=0, ge=0, description="flow_balance: the command for sample k counts "
-                               "as applied if it arrives before sample k + 1 + command_grace")
     input: Literal["denoised", "raw"] = Field(
         default="denoised", description="fractal: sensor/denoised from the denoiser, or sensor/raw denoised here")
     calibration: str = Field(default="", description="fractal: DoF calibration JSON (empty: packaged simulated rig)")
@@ -131,8 +110,7 @@ class FaultDetectorService(Service):
         name = settings.instance or self.name
         if settings.method == "flow_balance":
             self.flow_model = load_flow_model(settings.flow_calibration)
-            self.monitor = FlowMonitor(self.flow_model, name, settings.guard.u_limit, settings.guard.timeout_s,
-                                       settings.state_wait, settings.command_grace)
+            self.monitor = FlowMonitor(self.flow_model, name)
             return
         self.model = load_model(settings.calibration)
         self.monitor = FaultMonitor(self.model, settings.input, name, settings.max_bridge)
@@ -153,64 +131,60 @@ class FaultDetectorService(Service):
     def _setup_flow(self) -> None:
         import zenoh
 
-        # One subscriber for the rig's streams, one FIFO filled by the transport without
-        # the GIL: the join needs the order of arrival across the three keys, and
-        # per-key Python callbacks reorder it whenever they wait for the GIL.
-        self._wanted = {self.keys.sensor_raw, self.keys.actuator_command, self.keys.actuator_state}
-        self._sub = self.session.declare_subscriber(flow_inputs(self.keys),
+        self._sub = self.session.declare_subscriber(self.keys.sensor_raw,
                                                     zenoh.handlers.FifoChannel(self.cfg.queue_size))
         self._declared.append(self._sub)
         self.start_worker(self._work_flow, "worker")
 
     def _work_flow(self) -> None:
         while not self.stop_event.wait(self.cfg.batch_s):
-            items = []
-            while len(items) < 8192:
+            payloads = []
+            while len(payloads) < 8192:
                 sample = self._sub.try_recv()
                 if sample is None:
                     break
-                key = str(sample.key_expr)
-                if key in self._wanted:
-                    items.append((key, sample.payload.to_bytes()))
-            if not items:
+                payloads.append(sample.payload.to_bytes())
+            if not payloads:
                 continue
             try:
                 with self._lock:
-                    self._process_flow(items)
+                    self._process_flow(payloads)
             except Exception:
                 self.count("worker_error")
                 log.exception("%s: processing failed", self.instance)
 
-    def _process_flow(self, items: list[tuple[str, bytes]]) -> None:
-        keys, mon, dec = self.keys, self.monitor, self.decoder
-        samples = 0
-        for key, payload in items:
-            if key == keys.sensor_raw:
-                msg = self._checked(key, SensorSample, payload)
-                if msg is not None:
-                    samples += 1
-                    if not mon.sample(msg.source, msg.seq, msg.t, msg.dt, msg.x, msg.p_a, msg.p_b):
-                        dec.reject(key, f"seq {msg.seq} not after the newest")
-            elif key == keys.actuator_command:
-                cmd = dec.decode(key, ActuatorCommand, payload)
-                if cmd is not None and cmd.reply_to is None:
-                    self.count("commands_without_reply_to")  # answers no sample: cannot be joined
-                elif cmd is not None:
-                    mon.command(cmd.reply_to, cmd.u, cmd.sol_y, cmd.sol_z)
-            else:
-                st = dec.decode(key, ActuatorState, payload)
-                if st is not None:
-                    mon.state(st.source, st.seq, st.u, st.sol_y, st.sol_z, st.armed, st.tripped)
+    def _flow_blocks(self, payloads: list[bytes]) -> list[tuple[str, float, FlowRows]]:
+        """Decoded, plausible samples as blocks of one ``(source, dt)``, in order of arrival."""
+        msgs = [m for m in (self._checked(self.keys.sensor_raw, SensorSample, p) for p in payloads) if m is not None]
+        blocks, start = [], 0
+        for k in range(1, len(msgs) + 1):
+            if k == len(msgs) or (msgs[k].source, msgs[k].dt) != (msgs[start].source, msgs[start].dt):
+                block = msgs[start:k]
+                rows = FlowRows([m.seq for m in block], [m.t for m in block], [m.x for m in block],
+                                [m.p_a for m in block], [m.p_b for m in block], [m.applied_u for m in block],
+                                [m.applied_sol_y for m in block], [m.applied_sol_z for m in block])
+                blocks.append((block[0].source, block[0].dt, rows))
+                start = k
+        return blocks
+
+    def _process_flow(self, payloads: list[bytes]) -> None:
+        mon = self.monitor
+        blocks = self._flow_blocks(payloads)
+        samples = sum(len(rows) for _, _, rows in blocks)
         self.count("samples", samples)
-        gaps = mon.gaps
-        out = mon.process()
+        gaps, stale = mon.gaps, mon.stale
+        out = []
+        for source, dt, rows in blocks:
+            out.extend(mon.push(source, dt, rows))
         if mon.gaps > gaps:
             self.count("sequence_gaps", mon.gaps - gaps)
+        if mon.stale > stale:
+            self.count("stale_samples", mon.stale - stale)
         if mon.dormant:
             self._dormant_tick(samples)
             return
         for status in out:
-            self.publish(keys.fault_dof, status)
+            self.publish(self.keys.fault_dof, status)
         self.count("published", len(out))
 
     def _checked(self, key, model_cls, payload):
@@ -232,14 +206,6 @@ class FaultDetectorService(Service):
             status = self.monitor.dormant_status()
             if status is not None:
                 self.publish(self.keys.fault_dof, status)
-
-    def status(self):
-        st = super().status()
-        if self.cfg.method != "flow_balance":
-            return st
-        with self._lock:
-            join = {f"join_{k}": v for k, v in self.monitor.join.counters.items()}
-        return st.model_copy(update={"counters": {**st.counters, **join}})
 
     # -- fractal ------------------------------------------------------------------------
     def _setup_fractal(self) -> None:

@@ -8,7 +8,10 @@ functions), and at the next deadline applies the newest
 :class:`~eha.safety.CommandGuard` (the command answering sample k acts over
 the period after k, as in the simulator's real-time mode). It publishes
 :class:`~eha.messages.ActuatorState` every ``state_every`` samples and answers
-``actuator/cmd/arm`` and ``actuator/cmd/disarm``.
+``actuator/cmd/arm`` and ``actuator/cmd/disarm``. Sample ``k`` carries what
+was written to the outputs at the deadline after sample ``k - 1`` and the
+guard state after that write (``applied_*``, ``armed``, ``tripped``; see
+:class:`~eha.messages.SensorSample`).
 
 Safety: the guard starts disarmed (motor 0 V, solenoids off) and trips,
 latched until re-armed, when no valid command came for ``guard.timeout_s``.
@@ -101,6 +104,9 @@ class IoBridgeService(Service):
         self._last_reply_to = -1
         self._published_at = 0.0
         self._hw_fault = ""
+        self._command_reply_to = None  # reply_to of the command the guard holds
+        # Outputs of the last write and the guard state after it, reported by the next sample.
+        self._applied = (0.0, False, False, None, False, False)
         self.latency = LatencyStats()
         self.read_time = LatencyStats()
 
@@ -130,6 +136,7 @@ class IoBridgeService(Service):
                 self.decoder.reject(self.keys.actuator_command, f"reply_to {cmd.reply_to} is in the future")
                 return
             if self.guard.accept(self.now(), cmd.u, cmd.sol_y, cmd.sol_z):
+                self._command_reply_to = cmd.reply_to
                 if cmd.reply_to is not None:
                     self._last_reply_to = max(self._last_reply_to, cmd.reply_to)
             else:
@@ -141,6 +148,7 @@ class IoBridgeService(Service):
                 return self.ack(False, f"hardware fault: {self._hw_fault}")
             self.guard.arm(self.now())
             self._arm_seq = self._seq
+            self._command_reply_to = None  # arming clears the guard's command
             return self.ack(True, f"armed at t={self._t:.3f} s", t=self._t, seq=self._seq)
 
     def _cmd_disarm(self, req: Request):
@@ -189,9 +197,12 @@ class IoBridgeService(Service):
         with self._lock:
             self._hw_fault = ""
             self._t = t
+            u, sol_y, sol_z, reply_to, armed, tripped = self._applied
             sample = SensorSample(
                 source=self.instance, seq=self._seq, t=t, p_a=r.p_a, p_b=r.p_b, x=r.x,
-                adc_a=r.code_a, adc_b=r.code_b, encoder=r.count, dt=self.dt,
+                adc_a=r.code_a, adc_b=r.code_b, encoder=r.count, dt=self.dt, applied_u=u,
+                applied_sol_y=sol_y, applied_sol_z=sol_z, applied_reply_to=reply_to, armed=armed,
+                tripped=tripped,
             )
             self._published_at = time.perf_counter()
         self.publish(self.keys.sensor_raw, sample)
@@ -205,16 +216,18 @@ class IoBridgeService(Service):
                 if self._last_reply_to < k:
                     self.count("steps_without_command")
             out = self.guard.output(self.now())
+            reply_to = self._command_reply_to if out.armed and not out.tripped else None
             self._seq += 1
         try:
             applied = self.hw.write(Outputs(out.u, out.sol_y, out.sol_z))
         except HardwareError as exc:
             self._fault("write", exc)
-            applied = SAFE_OUTPUTS
+            applied, reply_to = SAFE_OUTPUTS, None
         with self._lock:
             guard_counts = dict(self.guard.counters)
             tripped, reason = self.guard.tripped, self.guard.reason or self._hw_fault
             armed = self.guard.armed
+            self._applied = (applied.u, applied.sol_y, applied.sol_z, reply_to, armed, tripped)
         with self._events_lock:
             for name, n in guard_counts.items():
                 self.events[f"guard_{name}"] = n

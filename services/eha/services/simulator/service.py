@@ -6,6 +6,11 @@ Raspberry Pi I/O bridge does (ADC codes converted by the same functions), takes
 same :class:`~eha.safety.CommandGuard`, and adds what a rig cannot: the true
 plant state on ``sim/truth`` and fault injection on ``sim/cmd/*``.
 
+Sample ``k`` carries the guard output the plant was stepped with between
+sample ``k - 1`` and sample ``k`` (``applied_*``, ``armed``, ``tripped``; see
+:class:`~eha.messages.SensorSample`): the command applied over ``[t_k, t_k+1)``
+is reported by sample ``k + 1``.
+
 Timing modes
 ------------
 realtime
@@ -82,6 +87,9 @@ class SimulatorService(Service):
         self.latency = LatencyStats()
         self._guard_epoch = 0
         self._arm_seq = -1
+        self._command_reply_to = None  # reply_to of the command the guard holds
+        # Output of the last step and the guard state after it, reported by the next sample.
+        self._applied = (0.0, False, False, None, False, False)
 
     # -- subscriptions and commands ------------------------------------------
     def setup(self) -> None:
@@ -108,6 +116,7 @@ class SimulatorService(Service):
                 self.decoder.reject(self.keys.actuator_command, f"reply_to {cmd.reply_to} is in the future")
                 return
             if self.guard.accept(self._t, cmd.u, cmd.sol_y, cmd.sol_z):
+                self._command_reply_to = cmd.reply_to
                 if cmd.reply_to is not None:
                     self._last_reply_to = max(self._last_reply_to, cmd.reply_to)
             else:
@@ -164,6 +173,7 @@ class SimulatorService(Service):
         with self._lock:
             self.guard.arm(self._t)
             self._arm_seq = self._seq
+            self._command_reply_to = None  # arming clears the guard's command
             self._guard_changed()
             return self.ack(True, f"armed at t={self._t:.3f} s", t=self._t, seq=self._seq)
 
@@ -187,9 +197,11 @@ class SimulatorService(Service):
                     else (self.plant.p_a, self.plant.p_b))
         code_a, code_b, count = self.sensors.sample(self._t, p_a, p_b, self.plant.position)
         p_a, p_b, x = self.sensors.to_physical(code_a, code_b, count)
+        u, sol_y, sol_z, reply_to, armed, tripped = self._applied
         return SensorSample(
             source=self.instance, seq=self._seq, t=self._t, p_a=p_a, p_b=p_b, x=x,
-            adc_a=int(code_a), adc_b=int(code_b), encoder=int(count), dt=self.dt,
+            adc_a=int(code_a), adc_b=int(code_b), encoder=int(count), dt=self.dt, applied_u=u,
+            applied_sol_y=sol_y, applied_sol_z=sol_z, applied_reply_to=reply_to, armed=armed, tripped=tripped,
         )
 
     def _truth(self) -> PlantTruth:
@@ -240,28 +252,35 @@ class SimulatorService(Service):
                     next_deadline = time.perf_counter()
             else:
                 next_deadline = time.perf_counter()
-            with self._lock:
-                # The sample published before arming was never meant to be answered.
-                if self.guard.armed and not self.guard.tripped and k > self._arm_seq:
-                    self.count("armed_steps")
-                    if self._last_reply_to < k:
-                        self.count("steps_without_command")
-                out = self.guard.output(self._t)
-                self.plant.step(self._t, self.dt, out.u, out.sol_y, out.sol_z)
-                self._seq += 1
-                self._t = self._seq * self.dt
-                state_due = self._seq % self.cfg.state_every == 0
-                if state_due:
-                    state = ActuatorState(
-                        source=self.instance, seq=self._seq, t=self._t, u=out.u, sol_y=out.sol_y,
-                        sol_z=out.sol_z, armed=out.armed, tripped=out.tripped, reason=out.reason,
-                    )
-                guard_counts = dict(self.guard.counters)
-            with self._events_lock:
-                for name, n in guard_counts.items():
-                    self.events[f"guard_{name}"] = n
+            self._step(k)
+
+    def _step(self, k: int) -> None:
+        """Step the plant over sample ``k``'s period with the guard output; publish the state when due."""
+        with self._lock:
+            # The sample published before arming was never meant to be answered.
+            if self.guard.armed and not self.guard.tripped and k > self._arm_seq:
+                self.count("armed_steps")
+                if self._last_reply_to < k:
+                    self.count("steps_without_command")
+            out = self.guard.output(self._t)
+            self.plant.step(self._t, self.dt, out.u, out.sol_y, out.sol_z)
+            active = out.armed and not out.tripped
+            self._applied = (out.u, out.sol_y, out.sol_z, self._command_reply_to if active else None,
+                             out.armed, out.tripped)
+            self._seq += 1
+            self._t = self._seq * self.dt
+            state_due = self._seq % self.cfg.state_every == 0
             if state_due:
-                self.publish(self.keys.actuator_state, state)
+                state = ActuatorState(
+                    source=self.instance, seq=self._seq, t=self._t, u=out.u, sol_y=out.sol_y,
+                    sol_z=out.sol_z, armed=out.armed, tripped=out.tripped, reason=out.reason,
+                )
+            guard_counts = dict(self.guard.counters)
+        with self._events_lock:
+            for name, n in guard_counts.items():
+                self.events[f"guard_{name}"] = n
+        if state_due:
+            self.publish(self.keys.actuator_state, state)
 
     def safe_state(self) -> None:
         with self._lock:
