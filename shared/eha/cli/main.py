@@ -56,6 +56,8 @@ from eha.cli import record_cmd  # noqa: E402  (appended registration)
 app.add_typer(record_cmd.app, name="record")
 from eha.cli import replay_cmd  # noqa: E402
 app.command("replay")(replay_cmd.replay)
+from eha.cli import report_cmd  # noqa: E402
+app.command("report")(report_cmd.report)
 app.add_typer(tune_cmd.app, name="tune")
 
 
