@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import ast
+import re
 import socket
+import subprocess
+import sys
 
 import pytest
+from click.testing import CliRunner as ClickRunner
 from typer.testing import CliRunner
 
-from eha.cli.main import app
+from eha.cli.main import app, cli
 from eha.cli.up import available_services, parse_fault
 
 runner = CliRunner()
@@ -43,6 +48,35 @@ def test_unreachable_hub_is_a_clear_error(nobody, args):
 def test_out_of_range_values_are_refused_before_sending(nobody, args):
     result = runner.invoke(app, nobody + args)
     assert result.exit_code == 2
+    assert "No such option" not in result.output  # a negative number is a value, out of range
+
+
+def test_importing_the_cli_loads_no_numerics_and_no_transport():
+    """`eha --version` / `eha --help` stay fast: the sub-commands import their numerics when they run."""
+    code = ("import sys\n"
+            "sys.argv = ['eha', '--help']\n"
+            "from eha.cli.main import run\n"
+            "try:\n    run()\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m.split('.')[0] for m in sys.modules), file=sys.stderr)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    loaded = set(ast.literal_eval(out.stderr.strip().splitlines()[-1]))
+    heavy = {"numpy", "scipy", "numba", "pywt", "matplotlib", "pydantic", "zenoh", "msgpack", "rich"}
+    assert not loaded & heavy, loaded & heavy
+    assert "Commands:" in out.stdout
+
+
+def test_help_uses_one_placeholder_style_and_run_lists_the_services():
+    help_runner = ClickRunner()
+    for args in (["--help"], ["up", "--help"], ["inject", "leakage", "--help"], ["maintenance", "--help"],
+                 ["analyze", "--help"], ["scenario", "run", "--help"]):
+        out = help_runner.invoke(cli(), args, prog_name="eha").output
+        assert out.startswith("Usage: eha ")
+        assert not re.search(r"<(str|bool|int|float|path)[^>]*>", out), (args, out)
+        assert not re.search(r"\{[a-z]", out), (args, out)  # placeholders are upper case
+    out = help_runner.invoke(cli(), ["run", "--help"]).output
+    words = re.sub(r"-\s+", "-", " ".join(out.split()))  # undo the wrapping
+    for name in available_services():
+        assert f" {name} " in words
 
 
 def test_bad_hub_endpoint_is_refused():

@@ -11,6 +11,11 @@ from .messages import Ack, Request, ServiceStatus
 from .zenoh_config import ZenohSettings, to_zenoh_config
 
 
+#: How long a command-line client tries to reach the hub before it says so (Zenoh's own
+#: default keeps trying for many seconds against an address that drops packets).
+CONNECT_TIMEOUT_S = 2.0
+
+
 class Unreachable(RuntimeError):
     """No Zenoh peer or router could be reached at the configured endpoints."""
 
@@ -21,8 +26,10 @@ def open_client(settings: ZenohSettings) -> Iterator[Any]:
     import zenoh
 
     client = settings.model_copy(update={"mode": "client", "listen": []})
+    config = to_zenoh_config(client)
+    config.insert_json5("connect/timeout_ms", str(int(CONNECT_TIMEOUT_S * 1000)))
     try:
-        session = zenoh.open(to_zenoh_config(client))
+        session = zenoh.open(config)
     except zenoh.ZError as exc:
         raise Unreachable(f"cannot reach {', '.join(settings.connect)}: is `eha up` (or a router) running?") from exc
     try:

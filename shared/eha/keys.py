@@ -29,6 +29,9 @@ from dataclasses import dataclass
 
 _SEGMENT = re.compile(r"^[A-Za-z0-9_\-]+$")
 
+#: The hub endpoint of one machine (``eha up``); here, not in zenoh_config, so the CLI starts without pydantic.
+DEFAULT_HUB = "tcp/127.0.0.1:7447"
+
 #: The services that may run; their names appear in liveliness and status keys.
 SERVICES = ("simulator", "io-bridge", "controller", "denoiser", "fault-detector", "tuner", "recorder")
 

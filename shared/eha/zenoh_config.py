@@ -17,9 +17,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from .keys import validate_segment
-
-DEFAULT_HUB = "tcp/127.0.0.1:7447"
+from .keys import DEFAULT_HUB, validate_segment
 
 
 class ZenohSettings(BaseModel):

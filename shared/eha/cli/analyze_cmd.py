@@ -29,14 +29,14 @@ import csv
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
+from typing import TYPE_CHECKING
+
 import typer
 
-from eha.detection.dof import INDICATOR_NAMES, DegreeOfFault, degree_of_fault_trajectory
-from eha.detection.fractal import fractal_trajectories
-from eha.detection.signals import SIGNALS, monitored_signal
-from eha.detection.stationarity import stationarity_flags
-from eha.detection.wavelet_stats import coefficient_sample_index, detail_coefficients, moving_statistics
+if TYPE_CHECKING:
+    import numpy as np
+
+    from eha.detection.dof import DegreeOfFault
 
 __all__ = ["analyze", "read_recording", "load_calibration", "default_calibration_path"]
 
@@ -52,6 +52,8 @@ def default_calibration_path():
 
 def load_calibration(path=None) -> DegreeOfFault:
     """Read a calibration JSON (default: the packaged simulated-rig one)."""
+    from eha.detection.dof import DegreeOfFault
+
     src = default_calibration_path() if path is None else Path(path)
     try:
         return DegreeOfFault.model_validate_json(src.read_text())
@@ -85,6 +87,8 @@ def read_recording(path: Path) -> dict[str, np.ndarray]:
     typer.BadParameter
         Unsupported, unreadable or non-numeric input.
     """
+    import numpy as np
+
     suffix = path.suffix.lower()
     if path.is_dir() or suffix in (".mcap", ".npz"):
         return _recording_columns(path)
@@ -114,6 +118,8 @@ def read_recording(path: Path) -> dict[str, np.ndarray]:
 
 def sample_rate(cols: dict[str, np.ndarray], rate: float | None) -> float:
     """``rate``, else the median step of a time column, else 1 kHz."""
+    import numpy as np
+
     if rate is not None:
         return float(rate)
     for name, v in cols.items():
@@ -126,6 +132,8 @@ def sample_rate(cols: dict[str, np.ndarray], rate: float | None) -> float:
 
 def analysed_signal(cols, column, model, dt):
     """The signal to analyse and a label for it."""
+    from eha.detection.signals import SIGNALS, monitored_signal
+
     if column is not None:
         if column not in cols:
             raise typer.BadParameter(f"no column {column!r} in {sorted(cols)}", param_hint="--column")
@@ -139,6 +147,8 @@ def analysed_signal(cols, column, model, dt):
 
 
 def _write_csv(path: Path, header, columns):
+    import numpy as np
+
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(header)
@@ -153,6 +163,9 @@ def _plots(out, t, x, label, fr_t, vfd, lfd, details, dt, wavelet, tr):
             "plots need matplotlib: pip install 'eha-ftc[plots]' (or pass --no-plots)") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
+
+    from eha.detection.wavelet_stats import coefficient_sample_index
 
     # Fig 4.10 style: the signal above its two fractal trajectories.
     fig, ax = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
@@ -200,6 +213,13 @@ def analyze(
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots."),
 ) -> None:
     """Fractal dimensions, wavelet statistics and Degree of Fault of a recording (thesis ch. 4)."""
+    import numpy as np
+
+    from eha.detection.dof import INDICATOR_NAMES, degree_of_fault_trajectory
+    from eha.detection.fractal import fractal_trajectories
+    from eha.detection.stationarity import stationarity_flags
+    from eha.detection.wavelet_stats import coefficient_sample_index, detail_coefficients, moving_statistics
+
     if overlap >= frame:
         raise typer.BadParameter("overlap must be smaller than the frame", param_hint="--overlap")
     if 4 * 16 > frame:

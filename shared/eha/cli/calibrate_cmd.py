@@ -24,10 +24,6 @@ from typing import Optional
 import typer
 
 from eha.cli.analyze_cmd import read_recording, sample_rate
-from eha.detection.calibration import calibrate as calibrate_model
-from eha.detection.dof import thesis_lab_rig
-from eha.detection.signals import SIGNALS, monitored_signal
-from eha.detection.simrig import LOADS, calibrate_simulated
 
 __all__ = ["calibrate"]
 
@@ -39,6 +35,8 @@ class Signal(str, Enum):
 
 
 def _signals(paths, signal, rate):
+    from eha.detection.signals import SIGNALS, monitored_signal
+
     need = SIGNALS[signal][0]
     out, rates = [], set()
     for p in paths:
@@ -69,6 +67,10 @@ def calibrate(
     rate: Optional[float] = typer.Option(None, "--rate", min=0.001, help="Sample rate of the recordings, Hz."),
 ) -> None:
     """Calibrate the Degree of Fault from healthy data (thesis Table 4.4, 5.4.3)."""
+    from eha.detection.calibration import calibrate as calibrate_model
+    from eha.detection.dof import thesis_lab_rig
+    from eha.detection.simrig import LOADS, calibrate_simulated
+
     created = datetime.now(timezone.utc)
     if recordings:
         healthy, hz = _signals(recordings, signal.value, rate)

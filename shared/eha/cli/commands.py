@@ -6,12 +6,13 @@ from typing import Any
 
 import typer
 
-from eha.client import Unreachable, alive_services, open_client, request, service_status
-from eha.cli.common import fail, target
+from eha.cli.common import NUMBER_ARGUMENT, fail, target
 
 
 def send(ctx: typer.Context, domain: str, verb: str, args: dict[str, Any] | None = None, timeout: float = 3.0):
     """Send one command and print its acknowledgement; exit non-zero if refused or unanswered."""
+    from eha.client import Unreachable, open_client, request
+
     tgt = target(ctx)
     try:
         with open_client(tgt.zenoh()) as session:
@@ -26,6 +27,8 @@ def send(ctx: typer.Context, domain: str, verb: str, args: dict[str, Any] | None
 
 def status(ctx: typer.Context, timeout: float = typer.Option(1.0, min=0.1, help="seconds to wait for replies")) -> None:
     """List the live services of the rig (liveliness tokens) with their counters."""
+    from eha.client import Unreachable, alive_services, open_client, service_status
+
     tgt = target(ctx)
     try:
         with open_client(tgt.zenoh()) as session:
@@ -47,7 +50,7 @@ def status(ctx: typer.Context, timeout: float = typer.Option(1.0, min=0.1, help=
 inject_app = typer.Typer(help="Inject plant faults into the simulator (acknowledged by it).", no_args_is_help=True)
 
 
-@inject_app.command("leakage")
+@inject_app.command("leakage", context_settings=NUMBER_ARGUMENT)
 def inject_leakage(
     ctx: typer.Context,
     lpm: float = typer.Argument(..., min=0.0, max=60.0, help="internal leakage flow [L/min]"),
@@ -57,7 +60,7 @@ def inject_leakage(
     send(ctx, "sim", "fault", {"kind": "leakage", "lpm": lpm, "dp_pa": dp})
 
 
-@inject_app.command("leakage-coeff")
+@inject_app.command("leakage-coeff", context_settings=NUMBER_ARGUMENT)
 def inject_leakage_coeff(
     ctx: typer.Context, coeff: float = typer.Argument(..., min=0.0, max=1e-5, help="K_l [m^3/(s sqrt(Pa))]")
 ) -> None:
@@ -65,7 +68,7 @@ def inject_leakage_coeff(
     send(ctx, "sim", "fault", {"kind": "leakage", "coeff": coeff})
 
 
-@inject_app.command("bulk-modulus")
+@inject_app.command("bulk-modulus", context_settings=NUMBER_ARGUMENT)
 def inject_bulk_modulus(
     ctx: typer.Context, value: float = typer.Argument(..., min=1.0e7, max=1.0e10, help="effective bulk modulus [Pa]")
 ) -> None:

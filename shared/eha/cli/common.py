@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import typer
 
-from eha.keys import Keys
-from eha.zenoh_config import DEFAULT_HUB, ZenohSettings
+from eha.keys import DEFAULT_HUB, Keys
+
+if TYPE_CHECKING:
+    from eha.zenoh_config import ZenohSettings
+
+
+#: Context settings of a command with a numeric argument: ``-5`` is read as the value
+#: (and meets its range check) instead of being refused as an unknown option.
+NUMBER_ARGUMENT = {"ignore_unknown_options": True}
 
 
 @dataclass
@@ -22,6 +30,8 @@ class Target:
         return Keys(self.rig)
 
     def zenoh(self) -> ZenohSettings:
+        from eha.zenoh_config import ZenohSettings
+
         try:
             return ZenohSettings(rig=self.rig, connect=[self.hub])
         except ValueError as exc:

@@ -8,14 +8,11 @@ Example::
 from __future__ import annotations
 
 import json
+from typing import Optional
 
 import typer
 
-from eha.control.oustaloup import DEFAULT_WB, approximation_error, default_band, oustaloup_zpk
-
 app = typer.Typer(help="Control-design utilities (Oustaloup approximation of s^alpha).")
-
-_DEFAULT_WH_1KHZ = default_band(1000.0).wh
 
 
 @app.callback()
@@ -26,13 +23,17 @@ def _group() -> None:
 @app.command()
 def oustaloup(
     alpha: float = typer.Option(..., help="Fractional order in [-1, 1] (negative: integrator)."),
-    wb: float = typer.Option(DEFAULT_WB, help="Lower band edge in rad/s."),
-    wh: float = typer.Option(_DEFAULT_WH_1KHZ, help="Upper band edge in rad/s (default: 1 kHz loop)."),
+    wb: Optional[float] = typer.Option(None, help="Lower band edge in rad/s (default: the FOPID's)."),
+    wh: Optional[float] = typer.Option(None, help="Upper band edge in rad/s (default: the 1 kHz loop's band)."),
     order: int = typer.Option(2, help="Order M (2-4): 2M+1 zero/pole pairs."),
     margin: float = typer.Option(1.0, help="Decades excluded at each band edge for the error."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of text."),
 ) -> None:
     """Print gain, zeros, poles and the error against exact (j w)^alpha."""
+    from eha.control.oustaloup import DEFAULT_WB, approximation_error, default_band, oustaloup_zpk
+
+    wb = DEFAULT_WB if wb is None else wb
+    wh = default_band(1000.0).wh if wh is None else wh
     if not -1.0 <= alpha <= 1.0:
         raise typer.BadParameter(f"must lie in [-1, 1], got {alpha}", param_hint="--alpha")
     if not wb > 0.0:

@@ -16,11 +16,14 @@ from enum import Enum
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
-import typer
-from pydantic import ValidationError
+from typing import TYPE_CHECKING
 
-from eha.conditioning.denoise import DenoiseOptions, wavelet_denoise
+import typer
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from eha.conditioning.denoise import DenoiseOptions
 
 __all__ = ["denoise", "TIME_COLUMNS"]
 
@@ -41,6 +44,10 @@ class Rule(str, Enum):
 
 
 def _options(**fields) -> DenoiseOptions:
+    from pydantic import ValidationError
+
+    from eha.conditioning.denoise import DenoiseOptions
+
     try:
         return DenoiseOptions(**fields)
     except ValidationError as exc:
@@ -49,6 +56,8 @@ def _options(**fields) -> DenoiseOptions:
 
 
 def _run(data: np.ndarray, opts: DenoiseOptions) -> np.ndarray:
+    from eha.conditioning.denoise import wavelet_denoise
+
     try:
         return wavelet_denoise(data, axis=0, **opts.model_dump())
     except ValueError as exc:
@@ -63,6 +72,8 @@ def _parse_float(text: str) -> float | None:
 
 
 def _denoise_csv(src: Path, dst: Path, opts: DenoiseOptions, columns: list[str]) -> list[str]:
+    import numpy as np
+
     try:
         with open(src, newline="") as fh:
             rows = list(csv.reader(fh))
@@ -99,6 +110,8 @@ def _denoise_csv(src: Path, dst: Path, opts: DenoiseOptions, columns: list[str])
 
 
 def _denoise_npy(src: Path, dst: Path, opts: DenoiseOptions, columns: list[str]) -> list[str]:
+    import numpy as np
+
     try:
         arr = np.load(src, allow_pickle=False)
     except (OSError, ValueError) as exc:

@@ -1,20 +1,30 @@
-"""The ``eha`` command line."""
+"""The ``eha`` command line.
+
+Importing this module (and so ``eha --version``, ``eha --help``) loads no
+numerics and no transport: every sub-command imports what it needs when it
+runs (tests/test_cli.py guards the import set).
+"""
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import typer
+from typer.core import TyperArgument, TyperOption
 
 from eha import __version__
 from eha.cli import commands, control_cmd, denoise_cmd, operate_cmd, scenario_cmd, up as up_cmd
 from eha.cli import analyze_cmd, calibrate_cmd, tune_cmd
-from eha.cli.common import Target
-from eha.zenoh_config import DEFAULT_HUB
+from eha.cli.common import NUMBER_ARGUMENT, Target
+from eha.keys import DEFAULT_HUB
 
 app = typer.Typer(
     name="eha",
     help="Fault detection and fault-tolerant control for single-rod electrohydrostatic actuators.",
     no_args_is_help=True,
     add_completion=False,
+    # Plain help: rich's boxes cost a quarter of a second of CPU and label every option <str>/<bool>.
+    rich_markup_mode=None,
 )
 
 
@@ -39,7 +49,7 @@ app.command()(up_cmd.hub)
 app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})(up_cmd.run)
 app.command()(commands.status)
 app.add_typer(commands.inject_app, name="inject")
-app.command()(commands.load)
+app.command(context_settings=NUMBER_ARGUMENT)(commands.load)
 app.command()(commands.arm)
 app.command()(commands.disarm)
 app.command("denoise")(denoise_cmd.denoise)
@@ -61,5 +71,30 @@ app.command("report")(report_cmd.report)
 app.add_typer(tune_cmd.app, name="tune")
 
 
+def _placeholders(command) -> None:
+    """One placeholder style in every help text: upper-case names, no ``<str>``-style type labels."""
+    for param in command.params:
+        if isinstance(param, TyperOption) and not param.is_flag and param.metavar is None:
+            param.metavar = param.name.upper()
+        elif isinstance(param, TyperArgument):
+            param.metavar = (param.metavar or param.name).upper()
+            param.display_type_rich = lambda ctx: None  # the range and the help say it
+    for sub in getattr(command, "commands", {}).values():
+        _placeholders(sub)
+
+
+@lru_cache(maxsize=1)
+def cli():
+    """The ``eha`` command (what the ``eha`` script runs)."""
+    command = typer.main.get_command(app)
+    _placeholders(command)
+    return command
+
+
+def run() -> None:
+    """Entry point of the ``eha`` script."""
+    cli()(prog_name="eha")
+
+
 if __name__ == "__main__":
-    app()
+    run()

@@ -18,16 +18,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import typer
 
 from eha.cli.commands import send
 from eha.cli.common import fail, target
-from eha.client import Unreachable, open_client
-from eha.codec import encode
-from eha.control.loop import MODES
-from eha.control.profiles import read_two_columns
-from eha.messages import JoystickSample
+from eha.control.modes import MODES
 
 __all__ = ["apply_key", "gains", "joystick_app", "maintenance", "mode", "profile", "read_trace"]
 
@@ -120,11 +115,15 @@ def apply_key(value: float, key: str, step: float = 0.05) -> float | None:
         n = round(value / step) - 1
     else:
         return value
-    return float(np.clip(round(n * step, 12), -1.0, 1.0))
+    return min(1.0, max(-1.0, round(n * step, 12)))
 
 
 def read_trace(text: str) -> tuple[np.ndarray, np.ndarray]:
     """``time,value`` rows (optional header) -> arrays; times start at 0 and increase, |value| <= 1."""
+    import numpy as np
+
+    from eha.control.profiles import read_two_columns
+
     data = np.array(read_two_columns(text, "joystick"), dtype=np.float64).reshape(-1, 2)
     if data.shape[0] < 2:
         raise ValueError("a joystick trace needs at least two rows")
@@ -146,6 +145,9 @@ class _Publisher:
         self.session, self.key, self.source, self.seq = session, key, source, 0
 
     def put(self, t: float, value: float) -> None:
+        from eha.codec import encode
+        from eha.messages import JoystickSample
+
         self.session.put(self.key, encode(JoystickSample(source=self.source, seq=self.seq, t=t, value=value)))
         self.seq += 1
 
@@ -157,6 +159,10 @@ def joystick_script(
     rate: float = typer.Option(100.0, "--rate", min=1.0, max=2000.0, help="publish rate [Hz]"),
 ) -> None:
     """Publish a scripted trace, linearly interpolated, at a fixed rate; ends centred (0)."""
+    import numpy as np
+
+    from eha.client import Unreachable, open_client
+
     try:
         t, v = read_trace(file.read_text(encoding="utf-8"))
     except ValueError as exc:
@@ -196,6 +202,8 @@ def joystick_keys(
     import select
     import termios
     import tty
+
+    from eha.client import Unreachable, open_client
 
     if not sys.stdin.isatty():
         fail("`eha joystick keys` needs a terminal")

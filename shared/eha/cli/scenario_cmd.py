@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from eha.cli.common import fail
-from eha.sim.scenario import SCENARIOS, ScenarioSpec, named_scenario, run_scenario, write_results
+
+if TYPE_CHECKING:
+    from eha.sim.scenario import ScenarioSpec
 
 app = typer.Typer(help="Closed-loop scenarios in-process: plant, denoiser, fault detector, controller.",
                   no_args_is_help=True)
@@ -24,6 +27,8 @@ app = typer.Typer(help="Closed-loop scenarios in-process: plant, denoiser, fault
 
 def load_spec(name: str) -> ScenarioSpec:
     """A named scenario, or a ScenarioSpec read from a ``.json`` file."""
+    from eha.sim.scenario import ScenarioSpec, named_scenario
+
     if name.lower().endswith(".json"):
         path = Path(name)
         if not path.is_file():
@@ -41,8 +46,11 @@ def load_spec(name: str) -> ScenarioSpec:
 @app.command("list")
 def list_scenarios() -> None:
     """List the named scenarios."""
+    from eha.sim.scenario import SCENARIOS
+
+    width = max(map(len, SCENARIOS))
     for name, (_spec, text) in SCENARIOS.items():
-        typer.echo(f"{name:16s} {text}")
+        typer.echo(f"{name:{width}s}  {text}")
 
 
 @app.command("run")
@@ -60,6 +68,8 @@ def run(
     show_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
 ) -> None:
     """Run a scenario and write NPZ traces, a JSON summary and plots."""
+    from eha.sim.scenario import ScenarioSpec, run_scenario, write_results
+
     spec = load_spec(name)
     update: dict = {}
     if live:

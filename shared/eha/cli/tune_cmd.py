@@ -22,17 +22,6 @@ from pathlib import Path
 import typer
 
 from eha.cli.common import fail, target
-from eha.control.gains import load_gain_set, save_gain_set
-from eha.tuning.objective import ObjectiveConfig, vector_from_params
-from eha.tuning.offline import tune_offline
-from eha.tuning.results import (
-    best_params,
-    gain_set_from_result,
-    load_result,
-    plot_of_mu_lam,
-    runs_table,
-    save_result,
-)
 
 app = typer.Typer(help="Tune the FOPID with the modified Nelder-Mead search (eq 61).",
                   invoke_without_command=True, no_args_is_help=False)
@@ -53,6 +42,8 @@ class _Display:
         if now - self.last < self.every_s:
             return
         self.last = now
+        from eha.tuning.results import save_result
+
         save_result(self.path, progress.result().model_copy(update={"elapsed_s": self.elapsed()}))
         best = "-" if progress.f_best is None else f"{progress.f_best:.5g}"
         typer.echo(f"\rrestart {progress.run}/{progress.restarts}  evaluations {progress.nfev}  best OF {best}"
@@ -78,6 +69,10 @@ def tune(
     """Run (or resume) a tuning and write its result file."""
     if ctx.invoked_subcommand is not None:
         return
+    from eha.tuning.objective import ObjectiveConfig, vector_from_params
+    from eha.tuning.offline import tune_offline
+    from eha.tuning.results import best_params, load_result, runs_table, save_result
+
     if output is None:
         fail("give the result file with -o RESULT.json")
     if mode not in ("offline", "online"):
@@ -138,6 +133,8 @@ def show(
     plot: Path = typer.Option(None, "--plot", help="write the OF-over-(mu, lam) scatter (PNG)"),
 ) -> None:
     """Print the table of runs (Table 5.5 layout) and optionally plot OF over (mu, lam) (Fig 5.2)."""
+    from eha.tuning.results import load_result, plot_of_mu_lam, runs_table
+
     res = load_result(result)
     typer.echo(runs_table(res))
     typer.echo(f"{res.state.nfev} evaluations, {res.elapsed_s:.1f} s, "
@@ -157,6 +154,9 @@ def apply_cmd(
     """Load the best gains into the controller (control/cmd/gains) and/or a gain-set file."""
     if set_ not in ("healthy", "faulty"):
         raise typer.BadParameter("must be healthy or faulty", param_hint="--set")
+    from eha.control.gains import load_gain_set, save_gain_set
+    from eha.tuning.results import best_params, gain_set_from_result, load_result
+
     res = load_result(result)
     params, of = best_params(res)
     if gain_file is not None:

@@ -12,16 +12,15 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 
 from eha.cli.common import fail, target
-from eha.client import alive_services, request, service_status
-from eha.codec import Decoder
-from eha.messages import ControlStatus
 from eha.processes import spawn, stop_processes
-from eha.zenoh_config import hub_settings, to_zenoh_config
+
+if TYPE_CHECKING:
+    from eha.messages import ControlStatus
 
 #: Service name -> module with ``main(argv) -> int``; `eha run` takes any of them.
 SERVICE_MODULES = {
@@ -49,7 +48,8 @@ def available_services() -> list[str]:
     return [name for name, mod in SERVICE_MODULES.items() if _exists(mod)]
 
 
-def run(ctx: typer.Context, service: str = typer.Argument(..., help="service to run in this process")) -> None:
+def run(ctx: typer.Context, service: str = typer.Argument(
+        ..., help=f"service to run in this process: {' | '.join(SERVICE_MODULES)}")) -> None:
     """Run one service in the foreground (e.g. on a second machine); extra options go to the service.
 
     Example: ``eha run controller --connect tcp/192.168.1.20:7447 --rig bench``.
@@ -70,6 +70,8 @@ def hub(
     with ``--connect tcp/<workstation>:7447``.
     """
     import zenoh
+
+    from eha.zenoh_config import hub_settings, to_zenoh_config
 
     tgt = target(ctx)
     settings = hub_settings(tgt.zenoh(), tgt.hub)
@@ -129,6 +131,8 @@ class Trace:
             self.done.set()
 
     def summary(self, fault_at: float | None = None) -> dict[str, float]:
+        import numpy as np
+
         with self.lock:
             if not self.t:
                 return {}
@@ -231,12 +235,17 @@ def up(
     healthy: bool = typer.Option(False, "--healthy", help="no default fault"),
     services: str = typer.Option("", help="comma-separated services to start (default: simulator, denoiser, fault-detector, controller, recorder)"),
     live: bool = typer.Option(True, help="show a live status line"),
-    log_dir: Path = typer.Option(None, help="where service logs go (default: a temporary directory)"),
+    log_dir: Path = typer.Option(None, help="where service logs go (default: ~/.local/state/eha/up/RIG-PORT, reused)"),
     start_timeout: float = typer.Option(180.0, help="seconds to wait for services to come up"),
     rt: int = typer.Option(None, min=1, max=99, help="run the services with this SCHED_FIFO priority (root)"),
 ) -> None:
     """Start the services on this machine over Zenoh, run a profile on the simulated rig, summarise."""
     import zenoh
+
+    from eha.client import alive_services, request, service_status
+    from eha.codec import Decoder
+    from eha.messages import ControlStatus
+    from eha.zenoh_config import hub_settings, to_zenoh_config
 
     tgt = target(ctx)
     if timing not in ("realtime", "lockstep", "free"):

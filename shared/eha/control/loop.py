@@ -64,8 +64,7 @@ from eha.control.valve import DEFAULT_OMEGA, valve_update
 
 Mode = Literal["idle", "input", "reference", "joystick-input", "joystick-reference"]
 ControllerKind = Literal["pid", "fopid", "ftc"]
-CLOSED_LOOP_MODES = ("reference", "joystick-reference")
-MODES: tuple[str, ...] = ("idle", "input", "reference", "joystick-input", "joystick-reference")
+from eha.control.modes import CLOSED_LOOP_MODES, MODES  # noqa: E402  (light module, shared with the CLI)
 
 
 @njit(cache=True, error_model="numpy")
