@@ -67,3 +67,43 @@ def test_explicit_trip_is_latched():
     out = g.output(0.001)
     assert out.tripped and out.u == 0.0 and out.reason == "lock-step command missing"
     assert not g.accept(0.002, 2.0, True, False)
+
+
+def test_only_the_armer_nonce_moves_the_machine():
+    g = CommandGuard(GuardSettings(timeout_s=0.05))
+    assert g.arm(0.0, "a1")
+    assert not g.accept(0.01, 3.0, False, True, nonce="b2")
+    assert not g.accept(0.01, 3.0, False, True)  # no nonce is foreign too
+    assert g.counters["rejected_foreign"] == 2
+    # Foreign commands feed no watchdog: the armer's silence still trips the guard.
+    assert g.output(0.0501).tripped
+    g.arm(0.06, "a1")
+    assert g.accept(0.061, 3.0, False, True, nonce="a1") and g.output(0.062).u == 3.0
+
+
+def test_a_second_armer_cannot_take_over_a_live_guard():
+    g = CommandGuard(GuardSettings(timeout_s=0.05))
+    assert g.arm(0.0, "first")
+    assert not g.arm(0.01, "second") and g.owner == "first"
+    assert g.arm(0.01, "first")  # the same instance re-arms (next run)
+    assert g.counters["arm_refused_owned"] == 1
+    g.disarm("operator")  # disarm is always allowed: it is the safe direction
+    assert g.owner is None and g.arm(0.02, "second")
+
+
+def test_a_tripped_guard_may_be_rearmed_by_another_instance():
+    g = CommandGuard(GuardSettings(timeout_s=0.05))
+    g.arm(0.0, "first")
+    assert g.output(0.06).tripped
+    assert g.arm(0.07, "second") and g.accept(0.071, 1.0, False, False, nonce="second")
+
+
+@given(st.lists(st.tuples(st.sampled_from(["own", "other", None]), st.floats(-10, 10)), max_size=40))
+def test_foreign_commands_never_reach_the_output(commands):
+    g = CommandGuard(GuardSettings(timeout_s=1.0))
+    g.arm(0.0, "own")
+    applied = 0.0
+    for i, (nonce, u) in enumerate(commands):
+        if g.accept(i * 1e-3, u, False, False, nonce=nonce):
+            applied = max(-6.4, min(6.4, u))
+        assert g.output(i * 1e-3).u == applied

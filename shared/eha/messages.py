@@ -108,6 +108,8 @@ class ActuatorCommand(Sample):
     sol_y: bool = False
     sol_z: bool = False
     reply_to: NonNegInt | None = Field(default=None, description="seq of the sensor sample this answers")
+    nonce: Annotated[str, Field(max_length=64)] | None = Field(
+        default=None, description="the arm nonce of the controller instance that armed the guard")
 
 
 class ActuatorState(Sample):

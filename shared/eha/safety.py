@@ -9,7 +9,13 @@ for it) passes every received command through a :class:`CommandGuard`:
 * a command with both solenoids energised is rejected; a motor voltage beyond
   the limit is clamped; both are counted;
 * if no valid command has been accepted for ``timeout_s``, the guard **trips**:
-  outputs go to the safe state and stay there (latched) until re-armed.
+  outputs go to the safe state and stay there (latched) until re-armed;
+* it belongs to whoever armed it: the arming request may carry a ``nonce``
+  (the controller instance's), and from then on only commands echoing that
+  nonce are accepted; any other is rejected and counted (``rejected_foreign``).
+  While armed and not tripped, an arm with a different nonce is refused, so a
+  second controller started by mistake cannot take over or fight the first.
+  Disarming is always allowed: it is the safe direction.
 
 Time is passed in (the actuator side's sample clock); the guard never reads a clock.
 """
@@ -52,13 +58,22 @@ class CommandGuard:
     counters: Counter = field(default_factory=Counter)
     _last_valid_t: float = -math.inf
     _command: tuple[float, bool, bool] = SAFE
+    owner: str | None = None
 
-    def arm(self, t: float) -> None:
-        """Clear a trip and accept commands; the first command must arrive within the timeout."""
-        self.armed, self.tripped, self.reason = True, False, ""
+    def arm(self, t: float, nonce: str | None = None) -> bool:
+        """Clear a trip and accept commands echoing ``nonce``; the first must arrive within the timeout.
+
+        Returns False (and changes nothing) if the guard is armed, not tripped,
+        and owned by a different nonce.
+        """
+        if self.armed and not self.tripped and nonce != self.owner:
+            self.counters["arm_refused_owned"] += 1
+            return False
+        self.armed, self.tripped, self.reason, self.owner = True, False, "", nonce
         self._last_valid_t = t
         self._command = SAFE
         self.counters["armed"] += 1
+        return True
 
     def trip(self, reason: str) -> None:
         """Force the safe state now (latched), e.g. when a lock-step command never came."""
@@ -67,10 +82,17 @@ class CommandGuard:
             self.counters["trips"] += 1
 
     def disarm(self, reason: str = "disarmed") -> None:
-        self.armed, self.reason, self._command = False, reason, SAFE
+        self.armed, self.reason, self._command, self.owner = False, reason, SAFE, None
 
-    def accept(self, t: float, u: float, sol_y: bool, sol_z: bool) -> bool:
-        """Offer a command received at time ``t``; return whether it was accepted."""
+    def foreign(self, nonce: str | None) -> bool:
+        """Whether a command with ``nonce`` is from someone other than the armer (counted if so)."""
+        if self.armed and nonce != self.owner:
+            self.counters["rejected_foreign"] += 1
+            return True
+        return False
+
+    def accept(self, t: float, u: float, sol_y: bool, sol_z: bool, nonce: str | None = None) -> bool:
+        """Offer a command received at time ``t`` carrying ``nonce``; return whether it was accepted."""
         if not math.isfinite(u):
             self.counters["rejected_nonfinite"] += 1
             return False
@@ -79,6 +101,10 @@ class CommandGuard:
             return False
         if not self.armed or self.tripped:
             self.counters["ignored_not_armed"] += 1
+            return False
+        if nonce != self.owner:
+            # Not from the instance that armed the guard: it neither moves the machine nor feeds the watchdog.
+            self.counters["rejected_foreign"] += 1
             return False
         limit = self.settings.u_limit
         if abs(u) > limit:

@@ -15,6 +15,7 @@ actuator and starts a profile; ``stop``; ``mode`` {mode}; ``profile``
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 from typing import Literal
 
@@ -64,6 +65,8 @@ class ControllerService(Service):
         # overtake the arm of the next run (it would freeze the new run's actuator).
         self._actuator_lock = threading.Lock()
         self._run_epoch = 0
+        # This instance's arm nonce: the guard accepts only commands that echo it (eha.safety).
+        self._nonce = secrets.token_hex(8)
         self.loop: VelocityLoop | None = None
         self.profile = None
         self.profile_name = ""
@@ -165,7 +168,8 @@ class ControllerService(Service):
         if engaged:
             u, y, z = (0.0, False, False) if done else (out.u, out.sol_y, out.sol_z)
             self.publish(self.keys.actuator_command, ActuatorCommand(
-                source=self.instance, seq=seq, t=msg.t, u=u, sol_y=y, sol_z=z, reply_to=msg.seq))
+                source=self.instance, seq=seq, t=msg.t, u=u, sol_y=y, sol_z=z, reply_to=msg.seq,
+                nonce=self._nonce))
         if engaged or seq % self.cfg.status_every == 0:
             self.publish(self.keys.control_status, ControlStatus(
                 source=self.instance, seq=seq, t=msg.t, mode=mode, profile=self.profile_name,
@@ -213,7 +217,7 @@ class ControllerService(Service):
             with self._lock:
                 self._run_epoch += 1
             try:
-                ack = request(self.session, self.keys.command("actuator", "arm"), timeout=3.0)
+                ack = request(self.session, self.keys.command("actuator", "arm"), {"nonce": self._nonce}, timeout=3.0)
             except (TimeoutError, RuntimeError) as exc:
                 ack = self.ack(False, str(exc))
         with self._lock:

@@ -107,6 +107,10 @@ class SimulatorService(Service):
     def _on_command(self, cmd: ActuatorCommand) -> None:
         received = time.perf_counter()
         with self._lock:
+            if self.guard.foreign(cmd.nonce):
+                # Not the armer's: no latency, lateness or watchdog credit (counted by the guard).
+                self.count("commands_rejected")
+                return
             if cmd.reply_to is not None and cmd.reply_to == self._seq and self._published_at > 0.0:
                 self.latency.add(received - self._published_at)
             if cmd.reply_to is not None and cmd.reply_to < self._seq and self.guard.armed:
@@ -115,7 +119,7 @@ class SimulatorService(Service):
             if cmd.reply_to is not None and cmd.reply_to > self._seq:
                 self.decoder.reject(self.keys.actuator_command, f"reply_to {cmd.reply_to} is in the future")
                 return
-            if self.guard.accept(self._t, cmd.u, cmd.sol_y, cmd.sol_z):
+            if self.guard.accept(self._t, cmd.u, cmd.sol_y, cmd.sol_z, cmd.nonce):
                 self._command_reply_to = cmd.reply_to
                 if cmd.reply_to is not None:
                     self._last_reply_to = max(self._last_reply_to, cmd.reply_to)
@@ -171,7 +175,11 @@ class SimulatorService(Service):
 
     def _cmd_arm(self, req: Request):
         with self._lock:
-            self.guard.arm(self._t)
+            nonce = req.args.get("nonce")
+            if nonce is not None and not (isinstance(nonce, str) and 0 < len(nonce) <= 64):
+                return self.ack(False, "nonce must be a string of 1..64 characters")
+            if not self.guard.arm(self._t, nonce):
+                return self.ack(False, "armed by another controller instance; disarm first")
             self._arm_seq = self._seq
             self._command_reply_to = None  # arming clears the guard's command
             self._guard_changed()
