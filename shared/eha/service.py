@@ -277,7 +277,25 @@ def run_service(service_cls: type[Service], settings: ServiceSettings) -> int:
 
     configure_logging(settings.log_level)
     apply_scheduling(settings)
+    if settings.zenoh.security.enabled and settings.zenoh.security.user is None:
+        from .security import SERVICE_ROLES
+        from .zenoh_config import SecuritySettings
+
+        # A service authenticates as its role unless told otherwise (eha.security.ROLES).
+        security = SecuritySettings(**{**settings.zenoh.security.model_dump(exclude={"password_file"}),
+                                       "user": SERVICE_ROLES[service_cls.name]})
+        settings = settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"security": security})})
     with zenoh.open(to_zenoh_config(settings.zenoh)) as session:
+        if settings.zenoh.security.enabled:
+            from .security import InsecureConfig, require_secure_hub
+
+            try:
+                if settings.zenoh.mode != "client":
+                    raise InsecureConfig("a secure service joins the hub as a client (the hub is `eha hub`)")
+                require_secure_hub(session, settings.zenoh.rig)
+            except InsecureConfig as exc:
+                log.error("%s refuses to start secure: %s", service_cls.name, exc)
+                return 3
         service = service_cls(settings, session)
 
         def on_signal(signum: int, _frame: Any) -> None:

@@ -15,9 +15,54 @@ import json
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from .keys import DEFAULT_HUB, validate_segment
+
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
+
+
+class SecuritySettings(BaseModel):
+    """TLS, credentials and access control of a secure deployment (docs/security.md).
+
+    ``directory`` (written by ``eha secure init``) with ``host`` and ``user``
+    fills in every file; each file can also be given on its own.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = False
+    directory: Path | None = Field(default=None, description="directory written by `eha secure init`")
+    host: str | None = Field(default=None, description="this machine's name in the directory (its certificate)")
+    user: str | None = Field(default=None, description="role this process authenticates as (usrpwd user)")
+    ca: Path | None = Field(default=None, description="CA certificate that signs every host [PEM]")
+    cert: Path | None = Field(default=None, description="this host's certificate [PEM]")
+    key: Path | None = Field(default=None, description="this host's private key [PEM, mode 600]")
+    password_file: Path | None = Field(default=None, description="file holding the user's password [mode 600]")
+    dictionary_file: Path | None = Field(default=None, description="hub only: every user:password [mode 600]")
+
+    @model_validator(mode="after")
+    def _complete(self) -> "SecuritySettings":
+        from . import security
+
+        d = self.directory
+        if d is not None:
+            self.ca = self.ca or d / security.CA_CERT
+            if self.host:
+                self.cert = self.cert or security.host_cert(d, self.host)
+                self.key = self.key or security.host_key(d, self.host)
+            if self.user:
+                self.password_file = self.password_file or security.password_file(d, self.user)
+            if self.dictionary_file is None and (d / security.DICTIONARY).exists():
+                self.dictionary_file = d / security.DICTIONARY
+        if self.enabled:
+            missing = [n for n in ("ca", "cert", "key") if getattr(self, n) is None]
+            if missing:
+                raise ValueError(f"security is on but {', '.join(missing)} is not set "
+                                 "(set directory + host, or each file)")
+            if self.user is not None and self.user not in security.ROLES:
+                raise ValueError(f"user {self.user!r} is no role; roles: {', '.join(security.ROLES)}")
+        return self
 
 
 class ZenohSettings(BaseModel):
@@ -33,6 +78,7 @@ class ZenohSettings(BaseModel):
     config_file: Path | None = Field(
         default=None, description="a zenoh JSON5 config file applied before the fields above"
     )
+    security: SecuritySettings = Field(default_factory=SecuritySettings)
 
     @field_validator("rig")
     @classmethod
@@ -48,6 +94,47 @@ class ZenohSettings(BaseModel):
                 raise ValueError(f"endpoint {endpoint!r} must look like tcp/127.0.0.1:7447")
         return value
 
+    @model_validator(mode="after")
+    def _secure_endpoints(self) -> "ZenohSettings":
+        if not self.security.enabled:
+            return self
+        for endpoint in (*self.connect, *self.listen):
+            proto, _, address = endpoint.partition("/")
+            host = address.rsplit(":", 1)[0]
+            if proto != "tls" and host not in LOOPBACK_HOSTS:
+                raise ValueError(f"security is on: {endpoint!r} would be clear text beyond this machine; "
+                                 "use tls/ (plain tcp/ only on loopback)")
+        if self.mode == "peer":
+            # Peers connect to each other directly, around the hub and its access control.
+            raise ValueError("security is on: mode must be 'client' (services) or 'router' (the hub), not 'peer'")
+        if self.multicast_scouting:
+            raise ValueError("security is on: multicast scouting must be off")
+        return self
+
+
+def _insert_security(conf, sec: SecuritySettings, mode: str, rig: str) -> None:
+    from . import security
+
+    tls = {"root_ca_certificate": str(sec.ca), "enable_mtls": True, "verify_name_on_connect": True,
+           "connect_certificate": str(sec.cert), "connect_private_key": str(sec.key),
+           "listen_certificate": str(sec.cert), "listen_private_key": str(sec.key)}
+    for name, value in tls.items():
+        conf.insert_json5(f"transport/link/tls/{name}", json.dumps(value))
+    if mode == "router":
+        if sec.dictionary_file is None:
+            raise security.InsecureConfig("the hub needs the usrpwd dictionary_file")
+        security.read_secret(sec.dictionary_file)  # refuses a world-readable dictionary
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(sec.dictionary_file)))
+        block = security.access_control(rig)
+        conf.insert_json5("access_control", json.dumps(block))
+        # Check what Zenoh parsed, not what was meant: a dropped list disables ACL silently.
+        security.verify_access_control(json.loads(conf.get_json("access_control")))
+    else:
+        if sec.user is None or sec.password_file is None:
+            raise security.InsecureConfig("a secure session needs user and password_file")
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(sec.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(security.read_secret(sec.password_file)))
+
 
 def to_zenoh_config(settings: ZenohSettings):
     """Build a :class:`zenoh.Config` (imported here so that numerics never import zenoh)."""
@@ -59,6 +146,10 @@ def to_zenoh_config(settings: ZenohSettings):
     conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
     conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    if settings.security.enabled:
+        # model_copy() skips validation: check endpoints and mode again before going secure.
+        ZenohSettings.model_validate(settings.model_dump())
+        _insert_security(conf, settings.security, settings.mode, settings.rig)
     return conf
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
@@ -24,6 +25,9 @@ class Target:
 
     rig: str
     hub: str
+    secure_dir: Path | None = None
+    secure_host: str | None = None
+    user: str = "operator"
 
     @property
     def keys(self) -> Keys:
@@ -33,7 +37,15 @@ class Target:
         from eha.zenoh_config import ZenohSettings
 
         try:
-            return ZenohSettings(rig=self.rig, connect=[self.hub])
+            if self.secure_dir is None:
+                return ZenohSettings(rig=self.rig, connect=[self.hub])
+            from eha.zenoh_config import SecuritySettings
+
+            if not self.secure_host:
+                raise ValueError("--secure-dir needs --secure-host (this machine's certificate name)")
+            security = SecuritySettings(enabled=True, directory=self.secure_dir, host=self.secure_host,
+                                        user=self.user)
+            return ZenohSettings(rig=self.rig, connect=[self.hub], mode="client", security=security)
         except ValueError as exc:
             raise typer.BadParameter(str(exc)) from exc
 

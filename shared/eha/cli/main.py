@@ -8,6 +8,7 @@ runs (tests/test_cli.py guards the import set).
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 
 import typer
 from typer.core import TyperArgument, TyperOption
@@ -39,9 +40,13 @@ def main(
     ctx: typer.Context,
     rig: str = typer.Option("sim", envvar="EHA_RIG", help="rig name (second chunk of every key)"),
     hub: str = typer.Option(DEFAULT_HUB, envvar="EHA_HUB", help="Zenoh endpoint of the hub/router"),
+    secure_dir: Path = typer.Option(None, envvar="EHA_SECURE_DIR",
+                                    help="join a secure hub with this `eha secure init` directory (tls/ hub)"),
+    secure_host: str = typer.Option(None, envvar="EHA_SECURE_HOST", help="this machine's certificate name"),
+    user: str = typer.Option("operator", envvar="EHA_USER", help="role to authenticate as (secure hub)"),
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="print version"),
 ) -> None:
-    ctx.obj = Target(rig=rig, hub=hub)
+    ctx.obj = Target(rig=rig, hub=hub, secure_dir=secure_dir, secure_host=secure_host, user=user)
 
 
 app.command()(up_cmd.up)
@@ -69,6 +74,8 @@ app.command("replay")(replay_cmd.replay)
 from eha.cli import report_cmd  # noqa: E402
 app.command("report")(report_cmd.report)
 app.add_typer(tune_cmd.app, name="tune")
+from eha.cli import secure_cmd  # noqa: E402
+app.add_typer(secure_cmd.app, name="secure")
 
 
 def _placeholders(command) -> None:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import math
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -71,7 +73,7 @@ def hub(
     """
     import zenoh
 
-    from eha.zenoh_config import hub_settings, to_zenoh_config
+    from eha.zenoh_config import hub_settings
 
     tgt = target(ctx)
     settings = hub_settings(tgt.zenoh(), tgt.hub)
@@ -80,11 +82,16 @@ def hub(
             settings = settings.model_copy(update={"listen": type(settings)(listen=listen).listen})
         except ValueError as exc:
             raise typer.BadParameter(str(exc)) from exc
+    from eha.security import InsecureConfig, open_hub
+
     try:
-        session = zenoh.open(to_zenoh_config(settings))
+        session, _entities = open_hub(settings)
+    except (InsecureConfig, ValueError) as exc:
+        fail(f"refusing to start the hub secure: {exc}", code=2)
     except zenoh.ZError as exc:
         fail(f"cannot listen on {', '.join(settings.listen)}: {exc}")
-    typer.echo(f"hub for rig {tgt.rig!r} listening on {', '.join(settings.listen)}; Ctrl-C to stop")
+    secure = " (TLS, usrpwd, access control)" if settings.security.enabled else ""
+    typer.echo(f"hub for rig {tgt.rig!r} listening on {', '.join(settings.listen)}{secure}; Ctrl-C to stop")
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
@@ -238,6 +245,8 @@ def up(
     log_dir: Path = typer.Option(None, help="where service logs go (default: ~/.local/state/eha/up/RIG-PORT, reused)"),
     start_timeout: float = typer.Option(180.0, help="seconds to wait for services to come up"),
     rt: int = typer.Option(None, min=1, max=99, help="run the services with this SCHED_FIFO priority (root)"),
+    secure: bool = typer.Option(False, "--secure", help="TLS, a password per role and access control, with "
+                                                        "keys generated for this run (docs/security.md)"),
 ) -> None:
     """Start the services on this machine over Zenoh, run a profile on the simulated rig, summarise."""
     import zenoh
@@ -245,7 +254,8 @@ def up(
     from eha.client import alive_services, request, service_status
     from eha.codec import Decoder
     from eha.messages import ControlStatus
-    from eha.zenoh_config import hub_settings, to_zenoh_config
+    from eha.security import InsecureConfig, open_hub, service_overrides
+    from eha.zenoh_config import hub_settings
 
     tgt = target(ctx)
     if timing not in ("realtime", "lockstep", "free"):
@@ -266,17 +276,28 @@ def up(
     for needed in ("simulator", "controller"):
         if needed not in names:
             fail(f"`eha up` needs the {needed} service", code=2)
-    zs = tgt.zenoh()
+    zs, hub_endpoint, secure_dir = tgt.zenoh(), tgt.hub, None
+    if secure:
+        from eha.security import init_directory, tls_endpoint
+        from eha.zenoh_config import SecuritySettings, ZenohSettings
+
+        secure_dir = Path(tempfile.mkdtemp(prefix="eha-secure-"))
+        init_directory(secure_dir, {"local": []}, rig=tgt.rig)
+        hub_endpoint = tls_endpoint(tgt.hub)
+        zs = ZenohSettings(rig=tgt.rig, connect=[hub_endpoint], mode="client",
+                           security=SecuritySettings(enabled=True, directory=secure_dir, host="local"))
     try:
-        hub = zenoh.open(to_zenoh_config(hub_settings(zs, tgt.hub)))
+        hub, _hub_entities = open_hub(hub_settings(zs, hub_endpoint))
+    except InsecureConfig as exc:
+        fail(f"refusing to start secure: {exc}", code=2)
     except zenoh.ZError as exc:
         if "in use" in str(exc):
-            fail(f"{tgt.hub} is in use (another `eha up` or `eha hub`?): stop it, or choose another "
+            fail(f"{hub_endpoint} is in use (another `eha up` or `eha hub`?): stop it, or choose another "
                  f"port, e.g. eha --hub tcp/127.0.0.1:7448 up")
-        fail(f"cannot listen on {tgt.hub}: {exc}")
+        fail(f"cannot listen on {hub_endpoint}: {exc}")
     log_dir = log_dir or default_log_dir(tgt.rig, tgt.hub)
     log_dir.mkdir(parents=True, exist_ok=True)
-    common = ["--connect", tgt.hub, "--rig", tgt.rig]
+    common = ["--connect", hub_endpoint, "--rig", tgt.rig]
     if rt is not None:
         common += ["--set", f"realtime_priority={rt}"]
     extra = {
@@ -310,7 +331,8 @@ def up(
     previous_handlers = _stop_on_sigterm()
     try:
         for name in names:
-            procs[name] = _spawn(name, common + extra.get(name, []), log_dir)
+            own = service_overrides(secure_dir, "local", name) if secure_dir else []
+            procs[name] = _spawn(name, common + own + extra.get(name, []), log_dir)
         typer.echo(f"starting {', '.join(names)} (logs in {log_dir}) ...")
         deadline = time.monotonic() + start_timeout
         while True:
@@ -371,6 +393,8 @@ def up(
         hub.close()
         for sig, handler in previous_handlers.items():
             signal.signal(sig, handler)
+        if secure_dir is not None:
+            shutil.rmtree(secure_dir, ignore_errors=True)  # this run's keys: nobody needs them afterwards
     summary = trace.summary(fault_at)
     typer.echo("")
     if not summary:
