@@ -51,16 +51,16 @@ def test_mcap_has_one_json_channel_per_stream_with_the_models_schemas(tmp_path):
         assert summary is not None and summary.chunk_indexes, "indexed"
         assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == {getattr(KEYS, n) for n in STREAMS}
+        assert set(topics) == {'/' + getattr(KEYS, n) for n in STREAMS}
         for name, model in STREAMS.items():
-            channel = topics[getattr(KEYS, name)]
+            channel = topics['/' + getattr(KEYS, name)]
             schema = summary.schemas[channel.schema_id]
             assert (channel.message_encoding, schema.encoding, schema.name) == ("json", "jsonschema", model.SCHEMA)
             assert json.loads(schema.data) == json_schema(model)
             assert channel.metadata == {"stream": name}
         assert summary.statistics.message_count == 5 * len(STREAMS)
         # Messages are plain JSON with every field: what Foxglove plots.
-        _, channel, message = next(reader.iter_messages(topics=[KEYS.sensor_raw]))
+        _, channel, message = next(reader.iter_messages(topics=['/' + KEYS.sensor_raw]))
         assert json.loads(message.data) == msgs["sensor_raw"][0].model_dump(by_alias=True, mode="json")
         assert message.log_time == 0 and message.sequence == 0
     assert manifest.streams["sensor_raw"].dropped == 2

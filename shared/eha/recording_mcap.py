@@ -3,8 +3,9 @@
 The same streams as a CSV recording directory (:mod:`eha.recording`), in the
 container format that Foxglove, PlotJuggler and the ``mcap`` CLI read [1]_:
 
-- one **channel per stream**, its topic the Zenoh key expression
-  (``eha/<rig>/sensor/raw``), its metadata the stream name;
+- one **channel per stream**, its topic the Zenoh key expression with a
+  leading slash (``/eha/<rig>/sensor/raw``, :func:`topic`: Foxglove's message
+  paths, ``/eha/sim/sensor/raw.p_a``, need it), its metadata the stream name;
 - one **schema per message model**, encoding ``jsonschema``, generated from
   the pydantic model (``model_json_schema``), named by the model's schema
   name (``sensor.sample``);
@@ -56,12 +57,17 @@ from mcap.writer import CompressionType, Writer
 from .messages import STREAMS, Sample
 from .recording import Manifest, StreamInfo
 
-__all__ = ["DEFAULT_CHUNK_SIZE", "McapRecordingWriter", "json_schema", "read_mcap",
+__all__ = ["DEFAULT_CHUNK_SIZE", "topic", "McapRecordingWriter", "json_schema", "read_mcap",
            "read_mcap_manifest"]
 
 DEFAULT_CHUNK_SIZE = 256 * 1024
 META_START = "eha.recording"
 META_END = "eha.recording.end"
+
+
+def topic(key: str) -> str:
+    """The Foxglove / MCAP topic of a key expression (the MCAP file and the live bridge use the same)."""
+    return "/" + key
 
 
 def json_schema(model: type[Sample]) -> dict[str, Any]:
@@ -145,7 +151,7 @@ class McapRecordingWriter:
                 schemas[model.SCHEMA] = self._mcap.register_schema(
                     name=model.SCHEMA, encoding="jsonschema", data=json.dumps(json_schema(model)).encode())
             self._channels[name] = self._mcap.register_channel(
-                topic=key, message_encoding="json", schema_id=schemas[model.SCHEMA], metadata={"stream": name})
+                topic=topic(key), message_encoding="json", schema_id=schemas[model.SCHEMA], metadata={"stream": name})
             self.manifest.streams[name] = StreamInfo(key=key, schema=model.SCHEMA,
                                                      version=model.model_fields["version"].default)
         self._mcap.add_metadata(META_START, {

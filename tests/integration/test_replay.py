@@ -20,8 +20,8 @@ from .conftest import Rig
 
 pytestmark = pytest.mark.integration
 
-DETECTOR = ("method=flow_balance", "batch_s=0.01", "command_grace=5")
-INPUTS = ["sensor_raw", "actuator_command", "actuator_state"]
+DETECTOR = ("method=flow_balance", "batch_s=0.01")
+INPUTS = ["sensor_raw"]  # the flow balance needs only the samples (each carries the applied command)
 
 
 def counters(rig: Rig, instance: str) -> dict[str, int]:
@@ -37,13 +37,14 @@ def test_replay_at_max_speed_reproduces_the_live_detections(rig, tmp_path):
     # the run from sample 0, so the replayed detector starts its blocks where the live one did.
     # The controller is up before it too: its start-up (JIT compilation) would starve the 1 kHz stream.
     rig.start("recorder", f"path={path}", "format=mcap", "flush_interval_s=0.1",
-              'streams=["sensor_raw", "actuator_command", "actuator_state", "fault_dof"]', wait=False)
+              'streams=["sensor_raw", "fault_dof"]', wait=False)
     rig.start("fault-detector", *DETECTOR, wait=False)
     rig.start("controller", wait=False)
     for name in ("recorder", "fault-detector", "controller"):
         rig.wait_alive(name, rig.procs[name])
     dof = rig.collect(rig.keys.fault_dof, FaultStatus)
-    rig.start("simulator", "timing=lockstep", "seed=4")
+    # A generous lock-step wait: on a loaded machine a 1 s wait for a command trips the guard.
+    rig.start("simulator", "timing=lockstep", "seed=4", "lockstep_timeout_s=30")
     try:
         assert request(rig.session, rig.keys.command("sim", "load"), {"mass": 163.0}).ok
         assert request(rig.session, rig.keys.command("sim", "fault"),

@@ -73,6 +73,8 @@ from eha.cli import replay_cmd  # noqa: E402
 app.command("replay")(replay_cmd.replay)
 from eha.cli import report_cmd  # noqa: E402
 app.command("report")(report_cmd.report)
+from eha.cli import foxglove_cmd  # noqa: E402
+app.command("foxglove")(foxglove_cmd.foxglove)
 app.add_typer(tune_cmd.app, name="tune")
 from eha.cli import secure_cmd  # noqa: E402
 app.add_typer(secure_cmd.app, name="secure")

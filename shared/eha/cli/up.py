@@ -33,6 +33,7 @@ SERVICE_MODULES = {
     "recorder": "eha.services.recorder.service",
     "tuner": "eha.services.tuner.service",
     "io-bridge": "eha.services.io_bridge.service",
+    "foxglove": "eha.services.foxglove.service",
 }
 #: What `eha up` starts by default, in start order (the tuner is started on demand).
 UP_SERVICES = ("simulator", "denoiser", "fault-detector", "controller", "recorder")

@@ -1,0 +1,3 @@
+from eha.services.foxglove.service import main
+
+raise SystemExit(main())
