@@ -93,12 +93,15 @@ ROLES: dict[str, Role] = {r.name: r for r in (
           ("announce", ("alive/*",)))),
     Role("observer", "dashboards and external tools: read streams and status, nothing else",
          _READ_ALL),
+    Role("viewer", "a read-only service (the Foxglove bridge): an observer that answers its own status",
+         (*_READ_ALL, *_EVERY_SERVICE)),
 )}
 
 #: The role each service runs as.
 SERVICE_ROLES = {
     "simulator": "actuator", "io-bridge": "actuator", "controller": "controller",
     "denoiser": "processing", "fault-detector": "processing", "tuner": "tuner", "recorder": "recorder",
+    "foxglove": "viewer",
 }
 
 
