@@ -62,6 +62,9 @@ class Service:
         self._publishers: dict[str, Any] = {}
         self._started = time.monotonic()
         self.stop_event = threading.Event()
+        # Set once the outputs are safe: from then on samples still in flight are not handled
+        # and nothing is published (the session is about to close under them).
+        self._closed = False
 
     # -- plumbing ------------------------------------------------------------
     def count(self, event: str, n: int = 1) -> None:
@@ -70,12 +73,17 @@ class Service:
 
     def dispatch(self, key: str, model: type[M], handler: Callable[[M], None], payload: bytes) -> None:
         """Decode ``payload`` and call ``handler``; bad payloads and handler errors are counted, never raised."""
+        if self._closed:
+            return
         message = self.decoder.decode(key, model, payload)
         if message is None:
             return
         try:
             handler(message)
         except Exception:
+            if self._closed:  # raced with the shutdown (e.g. zenoh: session closed): not a fault
+                log.debug("%s: handler for %s during shutdown", self.instance, key, exc_info=True)
+                return
             self.count(f"handler_error:{key}")
             log.exception("%s: handler for %s failed", self.instance, key)
 
@@ -126,6 +134,8 @@ class Service:
         return thread
 
     def publish(self, key: str, message: Message) -> None:
+        if self._closed:
+            return
         pub = self._publishers.get(key)
         if pub is None:
             # express: send at once instead of waiting to batch (a loop wants latency, not throughput)
@@ -236,6 +246,7 @@ class Service:
         try:
             self.safe_state()
         finally:
+            self._closed = True
             for entity in reversed(self._declared):
                 try:
                     entity.undeclare()

@@ -29,6 +29,20 @@ from eha.zenoh_config import ZenohSettings, hub_settings, to_zenoh_config
 pytestmark = pytest.mark.integration
 
 
+def wait_until(read: Callable[[], object], done: Callable[[object], bool], timeout: float, what: str):
+    """Poll ``read()`` until ``done(value)``; the value, or TimeoutError naming ``what`` and the last value.
+
+    The measured wait of every check on counters that services update asynchronously:
+    a fixed sleep is too short on a busy machine and too long on an idle one.
+    """
+    deadline = time.monotonic() + timeout
+    while not done(value := read()):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{what} not reached in {timeout:g} s; last: {value}")
+        time.sleep(0.05)
+    return value
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -66,7 +80,7 @@ class Rig:
             self.wait_alive(name, proc)
         return proc
 
-    def wait_alive(self, name: str, proc: subprocess.Popen | None = None, timeout: float = 120.0) -> None:
+    def wait_alive(self, name: str, proc: subprocess.Popen | None = None, timeout: float = 300.0) -> None:
         deadline = time.monotonic() + timeout
         while name not in alive_services(self.session, self.keys, timeout=0.3):
             if proc is not None and proc.poll() is not None:

@@ -184,7 +184,11 @@ def test_fault_status_latches_the_arbiter_and_maintenance_clears_it(loop):
         n0 = len(status.snapshot())
         # Longer than the 0.5 s hold: the stale pre-repair indication does not re-latch.
         items = status.wait_for(lambda xs: len(xs) > n0 + 800, 30.0)
-        assert not any(x.latched for x in items[n0 + 5:]) and items[-1].weights == (1.0, 0.0)
+        # Statuses sent before the ack may still be arriving (many, on a busy machine): from the
+        # first unlatched one on, none may latch again.
+        cleared = next((i for i in range(n0, len(items)) if not items[i].latched), None)
+        assert cleared is not None, "still latched 800 statuses after maintenance"
+        assert not any(x.latched for x in items[cleared:]) and items[-1].weights == (1.0, 0.0)
         cmd(loop, "mode", mode="idle")
     finally:
         stop.set()

@@ -21,6 +21,8 @@ from eha.codec import encode
 from eha.messages import SCHEMA_VERSION, DenoisedSample, Request, SensorSample
 from eha.services.denoiser.pipeline import ConditioningConfig, ConditioningPipeline, SampleLimits, bad_sample_reason
 
+from .conftest import wait_until
+
 pytestmark = pytest.mark.integration
 
 # Small windows keep the streams short; the defaults are exercised by the unit tests.
@@ -195,8 +197,8 @@ def test_sequence_gap_restarts_the_windows(den):
     restarts = after.get("restarts", 0)
     dup = [payload("gappy", 900, 0.9, 2e6, 1e6, 0.1), payload("gappy", 900, 0.9, 2e6, 1e6, 0.1)]
     publish(den, dup + [payload("gappy", 5, 0.005, 2e6, 1e6, 0.1)])
-    time.sleep(0.5)
-    final = counters(den)
+    final = wait_until(lambda: counters(den), lambda c: c.get("restarts", 0) - restarts >= 2
+                       and c.get("duplicates", 0) > after.get("duplicates", 0), 20.0, "duplicate and two restarts")
     assert final.get("duplicates", 0) - after.get("duplicates", 0) == 1
     assert final.get("stream_restarts", 0) - after.get("stream_restarts", 0) == 1
     assert final["restarts"] - restarts == 2  # the jump to 900 and the start-over

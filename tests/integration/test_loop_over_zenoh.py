@@ -20,6 +20,8 @@ from eha.messages import SCHEMA_VERSION, Ack, ActuatorState, ControlStatus, Plan
 from eha.plant import PlantParams
 from eha.sim.closed_loop import run_closed_loop
 
+from .conftest import wait_until
+
 pytestmark = pytest.mark.integration
 runner = CliRunner()
 
@@ -100,9 +102,11 @@ def test_malformed_payloads_are_counted_and_dropped(loop):
     for payload in garbage[:10]:
         for reply in loop.session.get(keys.command("sim", "fault"), payload=payload, timeout=2.0):
             assert reply.ok is not None  # a refusal, not a crash
-    time.sleep(0.5)
-    after = {s.instance: s.counters for s in service_status(loop.session, keys)}
     n = len(garbage)
+    key = f"dropped:{keys.actuator_command}"
+    after = wait_until(lambda: {s.instance: s.counters for s in service_status(loop.session, keys)},
+                       lambda c: c["simulator"].get(key, 0) >= before["simulator"].get(key, 0) + n
+                       and c["controller"].get(f"dropped:{keys.fault_dof}", 0) >= n, 20.0, "every drop counted")
     assert after["simulator"].get(f"dropped:{keys.actuator_command}", 0) >= before["simulator"].get(
         f"dropped:{keys.actuator_command}", 0) + n
     # The controller acts on the newest sample only: bad payloads are dropped or superseded unread.

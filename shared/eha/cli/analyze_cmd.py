@@ -107,9 +107,12 @@ def read_recording(path: Path) -> dict[str, np.ndarray]:
             if len(rows) < 2:
                 raise ValueError("needs a header row and data rows")
             header = [h.strip() for h in rows[0]]
-            data = np.array(rows[1:], dtype=float)
-            if data.ndim != 2 or data.shape[1] != len(header):
-                raise ValueError("rows differ in length from the header")
+            body = rows[1:]
+            for line, row in enumerate(body, start=2):
+                if len(row) != len(header):
+                    raise ValueError(f"line {line} has {len(row)} cells, the header {len(header)}")
+            # Empty cells read as NaN here: the analysed column is then refused naming the line.
+            data = np.array([[c if c.strip() else "nan" for c in row] for row in body], dtype=float)
             return {h: data[:, j] for j, h in enumerate(header)}
     except (OSError, ValueError, UnicodeDecodeError, csv.Error) as exc:
         raise typer.BadParameter(f"cannot read {path}: {exc}", param_hint="INPUT") from None
@@ -130,19 +133,27 @@ def sample_rate(cols: dict[str, np.ndarray], rate: float | None) -> float:
     return 1000.0
 
 
-def analysed_signal(cols, column, model, dt):
-    """The signal to analyse and a label for it."""
+def analysed_signal(cols, column, model, dt, src: Path):
+    """The signal to analyse and a label for it; a NaN, infinite or empty cell is refused naming its row."""
+    from eha.cli.denoise_cmd import refuse_non_finite
     from eha.detection.signals import SIGNALS, monitored_signal
 
+    first_line = 2 if src.suffix.lower() == ".csv" else None
+    if column is None and len(cols) == 1:
+        column = next(iter(cols))  # a 1-D array (or one column): analysed as it is
+        typer.echo(f"{src}: one column, analysed as it is (a p_b/p_a/x column would be conditioned first)",
+                   err=True)
     if column is not None:
         if column not in cols:
             raise typer.BadParameter(f"no column {column!r} in {sorted(cols)}", param_hint="--column")
+        refuse_non_finite(src, column, cols[column], first_line)
         return cols[column], column
     need = SIGNALS[model.signal][0]
     if need not in cols:
         raise typer.BadParameter(
             f"the calibration monitors {model.signal!r}, which needs a {need!r} column; "
             f"columns are {sorted(cols)} (or choose one with --column)", param_hint="INPUT")
+    refuse_non_finite(src, need, cols[need], first_line)
     return monitored_signal(model.signal, dt, **{need: cols[need]}), f"{model.signal} (conditioned)"
 
 
@@ -155,7 +166,35 @@ def _write_csv(path: Path, header, columns):
         w.writerows(zip(*[np.asarray(c).tolist() for c in columns]))
 
 
-def _plots(out, t, x, label, fr_t, vfd, lfd, details, dt, wavelet, tr):
+#: Unit of the conditioned monitored signals (eha.detection.signals).
+SIGNAL_UNITS = {"p_b": "MPa", "p_a": "MPa", "jerk": "m/s^3"}
+
+
+def calibration_rate(model, packaged: bool) -> float | None:
+    """The sample rate a calibration was made at: 1 kHz for the packaged (simulated-rig) one, else the
+    ``sampled at N Hz`` that ``eha calibrate`` writes into its source; None if it does not say."""
+    import re
+
+    if packaged:
+        return 1000.0
+    found = re.search(r"sampled at ([0-9.eE+]+) Hz", model.source)
+    return float(found.group(1)) if found else None
+
+
+def _dof_note(tr) -> str:
+    """Why the DoF is 0 where it is: not ready yet, or which of the three factors of eq. 41 is 0."""
+    import numpy as np
+
+    names = ("DoF_sigma", "DoF_l", "DoF_4")
+    if not tr.ready.any():
+        return "DoF 0 throughout: the indicator windows never filled (recording too short)"
+    zero = [n for k, n in enumerate(names) if np.all(tr.components[tr.ready, k] == 0.0)]
+    if np.all(tr.dof[tr.ready] == 0.0) and zero:
+        return f"DoF = C_DoF x DoF_sigma x DoF_l x DoF_4 (eq. 41) is 0 because {' and '.join(zero)} = 0 throughout"
+    return "DoF = C_DoF x DoF_sigma x DoF_l x DoF_4 (eq. 41): 0 wherever any factor is 0 (or before ready)"
+
+
+def _plots(out, t, x, label, unit, fr_t, vfd, lfd, details, dt, wavelet, tr, name):
     try:
         import matplotlib
     except ImportError:
@@ -168,9 +207,11 @@ def _plots(out, t, x, label, fr_t, vfd, lfd, details, dt, wavelet, tr):
     from eha.detection.wavelet_stats import coefficient_sample_index
 
     # Fig 4.10 style: the signal above its two fractal trajectories.
+    t0 = t[0]
     fig, ax = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
+    ax[0].set_title(f"{name}: {label} and its fractal trajectories (frames end at the points)")
     ax[0].plot(t, x, lw=0.5)
-    ax[0].set_ylabel(label)
+    ax[0].set_ylabel(f"{label} [{unit}]")
     ax[1].plot(fr_t, vfd, label="variance FD")
     ax[1].plot(fr_t, lfd, label="length FD")
     ax[1].set_xlabel("time [s]")
@@ -181,20 +222,22 @@ def _plots(out, t, x, label, fr_t, vfd, lfd, details, dt, wavelet, tr):
     plt.close(fig)
     # Fig 4.17 style: detail coefficients of every level against time.
     fig, ax = plt.subplots(len(details), 1, sharex=True, figsize=(9, 1.6 * len(details) + 1))
+    np.atleast_1d(ax)[0].set_title(f"{name}: {wavelet} detail coefficients of {label}, levels 1-{len(details)}")
     for j, (a, d) in enumerate(zip(np.atleast_1d(ax), details), start=1):
-        a.plot(coefficient_sample_index(np.arange(d.size), j, wavelet) * dt, d, lw=0.5)
-        a.set_ylabel(f"d{j}")
+        a.plot(t0 + coefficient_sample_index(np.arange(d.size), j, wavelet) * dt, d, lw=0.5)
+        a.set_ylabel(f"d{j} [{unit}]")
     np.atleast_1d(ax)[-1].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(out / "wavelet.png", dpi=110)
     plt.close(fig)
     # Fig 4.28 style: DoF and its components.
     fig, ax = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
+    ax[0].set_title(f"{name}: Degree of Fault\n{_dof_note(tr)}", fontsize=9)
     ax[0].plot(tr.t, tr.dof, color="k")
-    ax[0].set_ylabel("DoF")
+    ax[0].set_ylabel("DoF [-]")
     for k, name in enumerate(("DoF_sigma", "DoF_l", "DoF_4")):
         ax[1].plot(tr.t, tr.components[:, k], label=name)
-    ax[1].set_ylabel("component")
+    ax[1].set_ylabel("factor [-]")
     ax[1].set_xlabel("time [s]")
     ax[1].legend()
     fig.tight_layout()
@@ -228,16 +271,23 @@ def analyze(
     model = load_calibration(calibration)
     hz = sample_rate(cols, rate)
     dt = 1.0 / hz
-    x, label = analysed_signal(cols, column, model, dt)
+    x, label = analysed_signal(cols, column, model, dt, input)
+    cal_hz = calibration_rate(model, packaged=calibration is None)
+    if cal_hz is not None and abs(hz - cal_hz) > 1e-6 * cal_hz:
+        typer.secho(f"warning: {input.name} is sampled at {hz:g} Hz, the calibration at {cal_hz:g} Hz: its "
+                    f"thresholds belong to that rate; the DoF is not comparable (calibrate at {hz:g} Hz)",
+                    fg=typer.colors.YELLOW, err=True)
     if x.size < frame:
         raise typer.BadParameter(f"{input} has {x.size} samples, fewer than one frame ({frame})")
     if not np.all(np.isfinite(x)):
         raise typer.BadParameter(f"{input}: the analysed signal has non-finite values", param_hint="INPUT")
     hop = frame - overlap
-    t = np.arange(x.size) * dt
+    # The recording's own clock: times start where its time column starts (0 without one).
+    t0 = next((float(v[0]) for n, v in cols.items() if n.lower() in TIME_COLUMNS and v.size), 0.0)
+    t = t0 + np.arange(x.size) * dt
     starts, vfd, lfd = fractal_trajectories(x, frame, hop, model.fd_max_lag)
     flags, _ = stationarity_flags(x, frame, hop)
-    fr_t = (starts + frame - 1) * dt
+    fr_t = t0 + (starts + frame - 1) * dt
     outdir.mkdir(parents=True, exist_ok=True)
     _write_csv(outdir / "fractal.csv", ["time", "vfd", "lfd", "stationary"],
                [fr_t, vfd, lfd, np.asarray(flags, dtype=int)])
@@ -247,17 +297,19 @@ def analyze(
         if d.size < 128:
             continue
         ms = moving_statistics(d, 128, 128)
-        for col, v in zip(rows, (np.full(ms.end.size, j), coefficient_sample_index(ms.end, j, model.wavelet) * dt,
+        for col, v in zip(rows, (np.full(ms.end.size, j),
+                                 t0 + coefficient_sample_index(ms.end, j, model.wavelet) * dt,
                                  ms.mean, ms.var, ms.amax, ms.acf1)):
             col.extend(np.asarray(v).tolist())
     _write_csv(outdir / "wavelet_stats.csv", ["level", "time", "mean", "var", "amax", "acf1"], rows)
     # The DoF uses the calibration's own frame settings: its thresholds belong to them.
-    tr = degree_of_fault_trajectory(x, dt, model)
+    tr = degree_of_fault_trajectory(x, dt, model, t0=t0)
     detected = tr.ready & (tr.dof > model.detection_threshold)
     _write_csv(outdir / "dof.csv",
                ["time", "dof", "dof_sigma", "dof_l", "dof_4", *INDICATOR_NAMES, "ready", "detected"],
                [tr.t, tr.dof, *tr.components.T, *tr.indicators.T, tr.ready.astype(int), detected.astype(int)])
     if plots:
-        _plots(outdir, t, x, label, fr_t, vfd, lfd, details, dt, model.wavelet, tr)
+        unit = SIGNAL_UNITS.get(model.signal, "?") if label.endswith("(conditioned)") else f"units of {label}"
+        _plots(outdir, t, x, label, unit, fr_t, vfd, lfd, details, dt, model.wavelet, tr, input.name)
     typer.echo(f"{label}: {x.size} samples at {hz:g} Hz, {starts.size} frames, "
                f"{int(detected.sum())} of {int(tr.ready.sum())} ready points detected -> {outdir}")

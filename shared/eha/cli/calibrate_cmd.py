@@ -77,7 +77,7 @@ def calibrate(
         ref, ref_hz = _signals(fault, signal.value, rate) if fault else (None, hz)
         if ref_hz != hz:
             raise typer.BadParameter("fault recordings have another sample rate than the healthy ones")
-        src = (f"recordings {', '.join(p.name for p in recordings)} (signal {signal.value})"
+        src = (f"recordings {', '.join(p.name for p in recordings)} (signal {signal.value}, sampled at {hz:g} Hz)"
                + (f"; reference fault {', '.join(p.name for p in fault)} -> DoF {target_dof:g}" if fault else ""))
         try:
             model = calibrate_model(healthy, 1.0 / hz, ref, target_dof,

@@ -65,10 +65,30 @@ def _run(data: np.ndarray, opts: DenoiseOptions) -> np.ndarray:
 
 
 def _parse_float(text: str) -> float | None:
+    """The cell's number; NaN for an empty cell (a gap); None for text that is not a number."""
+    if not text.strip():
+        return float("nan")
     try:
         return float(text)
     except ValueError:
         return None
+
+
+def refuse_non_finite(src: Path, name: str, values, first_line: int | None = None) -> None:
+    """Raise a BadParameter naming the first row of ``values`` that is NaN, infinite or empty.
+
+    The wavelet transform spreads one missing value over every coefficient it
+    touches (hundreds of rows), so a gap is an error, not something to denoise.
+    """
+    import numpy as np
+
+    bad = np.flatnonzero(~np.isfinite(np.asarray(values, dtype=float)))
+    if bad.size:
+        where = f"line {bad[0] + first_line}" if first_line is not None else f"row {bad[0]}"
+        more = f" (and {bad.size - 1} more)" if bad.size > 1 else ""
+        raise typer.BadParameter(
+            f"{src}: {where}, column {name}: not a finite number{more}; fill or drop the gap first "
+            "(a wavelet transform would spread it over hundreds of rows)", param_hint="INPUT")
 
 
 def _denoise_csv(src: Path, dst: Path, opts: DenoiseOptions, columns: list[str]) -> list[str]:
@@ -85,7 +105,9 @@ def _denoise_csv(src: Path, dst: Path, opts: DenoiseOptions, columns: list[str])
     if any(len(r) != len(header) for r in body):
         raise typer.BadParameter(f"{src}: rows differ in length from the header", param_hint="INPUT")
     values = [[_parse_float(r[j]) for r in body] for j in range(len(header))]
-    numeric = [j for j, col in enumerate(values) if all(v is not None for v in col)]
+    # A column is numeric when every cell is a number or empty; the chosen ones must then be finite.
+    numeric = [j for j, col in enumerate(values)
+               if all(v is not None for v in col) and any(v == v for v in col)]
     if columns:
         unknown = [c for c in columns if c not in header]
         if unknown:
@@ -98,6 +120,8 @@ def _denoise_csv(src: Path, dst: Path, opts: DenoiseOptions, columns: list[str])
         chosen = [j for j in numeric if header[j].strip().lower() not in TIME_COLUMNS]
         if not chosen:
             raise typer.BadParameter(f"{src} has no numeric signal column", param_hint="INPUT")
+    for j in chosen:
+        refuse_non_finite(src, header[j], values[j], first_line=2)  # line 1 is the header
     data = np.array([values[j] for j in chosen], dtype=float).T
     den = _run(data, opts)
     for k, j in enumerate(chosen):
@@ -125,6 +149,7 @@ def _denoise_npy(src: Path, dst: Path, opts: DenoiseOptions, columns: list[str])
     if arr.ndim == 1:
         if columns:
             raise typer.BadParameter("a 1-D array has no columns", param_hint="--column")
+        refuse_non_finite(src, "0", out)
         out = _run(out, opts)
         dst_names = ["0"]
     else:
@@ -134,6 +159,8 @@ def _denoise_npy(src: Path, dst: Path, opts: DenoiseOptions, columns: list[str])
             raise typer.BadParameter("for .npy input --column takes indices", param_hint="--column") from None
         if any(not -arr.shape[1] <= i < arr.shape[1] for i in idx):
             raise typer.BadParameter(f"column index out of range 0..{arr.shape[1] - 1}", param_hint="--column")
+        for i in idx:
+            refuse_non_finite(src, str(i), out[:, i])
         out[:, idx] = _run(out[:, idx], opts)
         dst_names = [str(i) for i in idx]
     np.save(dst, out)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import math
+import re
 import shutil
 import signal
 import subprocess
@@ -167,6 +168,66 @@ class Trace:
                 "p_b_MPa_max": float(np.max(self.p_b)) / 1e6,
                 **extra,
             }
+
+
+#: How `eha up` prints the summary entries it knows: label, format with unit.
+_SUMMARY_FORMATS = {
+    "samples": ("samples", "{:.0f}"),
+    "duration_s": ("duration", "{:.2f} s"),
+    "rmse_m_s": ("RMSE", "{:.4f} m/s"),
+    "rmse_before_fault": ("RMSE before the fault", "{:.4f} m/s"),
+    "rmse_after_fault": ("RMSE after the fault", "{:.4f} m/s"),
+    "max_abs_u_V": ("max |u|", "{:.2f} V"),
+    "latched_at_s": ("latched at", "{:.2f} s"),
+    "dof_set": ("DoF_set", "{:.3f}"),
+}
+
+
+def format_summary(summary: dict[str, float]) -> list[str]:
+    """The summary as a person reads it: labels, units, integers as integers, a range per pressure.
+
+    >>> format_summary({"samples": 90000.0, "duration_s": 89.999, "p_a_MPa_min": 0.5, "p_a_MPa_max": 4.25,
+    ...                 "latched_at_s": float("nan"), "extra_count": 3.0})
+    ['samples                90000', 'duration               90.00 s', 'p_a                    0.50 .. 4.25 MPa', 'latched at             never', 'extra_count            3']
+    """
+    lines = []
+    for key, value in summary.items():
+        if key.endswith("_MPa_max"):
+            continue
+        if key.endswith("_MPa_min"):
+            name = key[: -len("_MPa_min")]
+            text = f"{value:.2f} .. {summary.get(name + '_MPa_max', math.nan):.2f} MPa"
+        elif key in _SUMMARY_FORMATS:
+            name, fmt = _SUMMARY_FORMATS[key]
+            text = "never" if key == "latched_at_s" and not math.isfinite(value) else fmt.format(value)
+        else:
+            name = key
+            text = f"{value:.0f}" if float(value).is_integer() else f"{value:.4g}"
+        lines.append(f"{name:22s} {text}")
+    return lines
+
+
+def late_commands_line(counters: dict[str, int]) -> str | None:
+    """``late commands L of N received (p %)``; None before any command.
+
+    The simulator counts a command late when it arrives for a step already
+    taken while the guard is armed, and also after a trip, when the guard
+    refuses it; so both are counted over the commands it received (accepted
+    or refused), never over the accepted ones alone (which gave 560 of 540).
+    """
+    received = counters.get("guard_accepted", 0) + counters.get("commands_rejected", 0)
+    if not received:
+        return None
+    late = counters.get("late_commands", 0)
+    return f"{'late commands':22s} {late} of {received} received ({100.0 * late / received:.1f} %)"
+
+
+def _run_clock(message: str, t0: float) -> tuple[float | None, str]:
+    """Take the simulator's ``at t=X s`` out of an acknowledgement: (X on the run's clock, the rest)."""
+    found = re.search(r" at t=([-+0-9.eE]+) s", message)
+    if found is None:
+        return None, message
+    return float(found.group(1)) - t0, message[: found.start()] + message[found.end():]
 
 
 def parse_fault(spec: str) -> tuple[float, str, dict]:
@@ -359,6 +420,7 @@ def up(
         typer.echo(f"running profile {profile!r} ({ack.state.get('duration_s', float('nan')):.1f} s), Ctrl-C to stop")
         pending = list(schedule)
         last_print = 0.0
+        tty = sys.stdout.isatty()
         while not trace.done.is_set():
             time.sleep(0.05)
             drain()
@@ -366,15 +428,16 @@ def up(
             run_t = (st.t - trace.t[0]) if (st is not None and trace.t) else 0.0
             while pending and st is not None and trace.t and run_t >= pending[0][0]:
                 when, verb, args = pending.pop(0)
-                typer.echo(f"\n[{run_t:7.2f} s] " + request(hub, tgt.keys.command("sim", verb), args).message)
-            if live and st is not None and time.monotonic() - last_print > 0.2:
+                at, what = _run_clock(request(hub, tgt.keys.command("sim", verb), args).message, trace.t[0])
+                typer.echo(("\n" if tty else "") + f"[t={run_t if at is None else at:7.2f} s] {what}")
+            if live and st is not None and time.monotonic() - last_print > (0.2 if tty else 5.0):
                 last_print = time.monotonic()
-                typer.echo(
-                    f"\rt={run_t:7.2f} s  ref={st.reference:+.4f}  v={st.velocity:+.4f} m/s  "
-                    f"pa={st.p_a / 1e6:5.2f}  pb={st.p_b / 1e6:5.2f} MPa  u={st.u:+5.2f} V  "
-                    f"w_F={st.weights[1]:.2f}{' latched DoF_set=%.3f' % st.dof_set if st.latched else ''}",
-                    nl=False,
-                )
+                line = (f"t={run_t:7.2f} s  ref={st.reference:+.4f}  v={st.velocity:+.4f} m/s  "
+                        f"pa={st.p_a / 1e6:5.2f}  pb={st.p_b / 1e6:5.2f} MPa  u={st.u:+5.2f} V  "
+                        f"w_F={st.weights[1]:.2f}{' latched DoF_set=%.3f' % st.dof_set if st.latched else ''}")
+                # On a terminal the line is redrawn in place (\x1b[K clears what a longer one left);
+                # into a file or pipe it is a plain line every few seconds.
+                typer.echo(f"\r{line}\x1b[K" if tty else line, nl=not tty)
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if dead:
                 fail(f"\n{', '.join(dead)} exited; see {log_dir}")
@@ -401,15 +464,15 @@ def up(
     if not summary:
         fail("no control status received")
     typer.echo("summary" + (" (interrupted)" if interrupted else "") + ":")
-    for k, v in summary.items():
-        typer.echo(f"  {k:14s} {v:.4f}")
+    for line in format_summary(summary):
+        typer.echo(f"  {line}")
     if trace.note:
         typer.secho(f"  run ended early: {trace.note}", fg=typer.colors.RED)
         typer.echo("  (the loop missed its command deadline: on a busy machine try --rt 20 as root,"
                    " or --timing lockstep)")
-    commands = sim_counters.get("guard_accepted", 0)
-    late = sim_counters.get("late_commands", 0)
-    if commands:
-        typer.echo(f"  {'late_commands':14s} {late} of {commands} ({100.0 * late / commands:.3f} %)")
+    late_line = late_commands_line(sim_counters)
+    if late_line:
+        typer.echo(f"  {late_line}")
+    typer.echo(f"  logs in {log_dir}")
     if trace.note or not math.isfinite(summary.get("rmse_m_s", math.nan)):
         raise typer.Exit(1)

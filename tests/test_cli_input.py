@@ -1,0 +1,82 @@
+"""Bad input gets a clear answer; the summary of `eha up` reads as a person reads it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from eha.cli.main import app
+from eha.cli.up import _run_clock, format_summary, late_commands_line
+
+runner = CliRunner()
+
+
+def _csv(path, t, **cols):
+    names = ["t", *cols]
+    rows = zip(t, *cols.values())
+    path.write_text(",".join(names) + "\n" + "\n".join(",".join(map(str, r)) for r in rows) + "\n")
+    return path
+
+
+@pytest.fixture
+def signal():
+    rng = np.random.default_rng(3)
+    return (np.cumsum(rng.normal(size=4000)) * 1e-3 + 2.0).tolist()
+
+
+@pytest.mark.parametrize("cell", ["nan", "", "inf"])
+def test_denoise_names_the_row_of_a_missing_or_non_finite_value(tmp_path, signal, cell):
+    cells = [repr(v) for v in signal]
+    cells[99] = cell  # data row 100 = line 101
+    src = _csv(tmp_path / "in.csv", [k / 1000 for k in range(len(cells))], p_a=cells)
+    result = runner.invoke(app, ["denoise", str(src), "-o", str(tmp_path / "out.csv")])
+    assert result.exit_code == 2
+    assert "line 101, column p_a: not a finite number" in result.output
+    assert not (tmp_path / "out.csv").exists()
+
+
+def test_denoise_npy_names_the_row(tmp_path, signal):
+    x = np.array(signal)
+    x[7] = np.nan
+    np.save(tmp_path / "in.npy", x)
+    result = runner.invoke(app, ["denoise", str(tmp_path / "in.npy"), "-o", str(tmp_path / "out.npy")])
+    assert result.exit_code == 2 and "row 7, column 0" in result.output
+
+
+def test_analyze_takes_a_1d_array_and_refuses_a_gap_naming_it(tmp_path, signal):
+    np.save(tmp_path / "x.npy", np.array(signal))
+    result = runner.invoke(app, ["analyze", str(tmp_path / "x.npy"), "-o", str(tmp_path / "o"), "--no-plots"])
+    assert result.exit_code == 0, result.output
+    assert "4000 samples" in result.output
+    cells = [repr(v * 1e6) for v in signal]
+    cells[10] = ""
+    src = _csv(tmp_path / "gap.csv", [k / 1000 for k in range(4000)], p_b=cells)
+    result = runner.invoke(app, ["analyze", str(src), "-o", str(tmp_path / "g"), "--no-plots"])
+    assert result.exit_code == 2 and "line 12, column p_b" in result.output
+
+
+def test_analyze_warns_about_another_rate_and_keeps_the_recordings_clock(tmp_path, signal):
+    t = [3.5 + k / 100 for k in range(4000)]
+    src = _csv(tmp_path / "r100.csv", t, p_b=[v * 1e6 for v in signal])
+    result = runner.invoke(app, ["analyze", str(src), "-o", str(tmp_path / "o"), "--no-plots"])
+    assert result.exit_code == 0, result.output
+    assert "sampled at 100 Hz, the calibration at 1000 Hz" in result.output
+    fractal = np.genfromtxt(tmp_path / "o" / "fractal.csv", delimiter=",", names=True)
+    assert fractal["time"][0] == pytest.approx(3.5 + 1023 / 100)
+
+
+def test_late_commands_never_exceed_the_commands_received():
+    # The counts of the issue's run: 560 late, 540 accepted, the rest refused after the trip.
+    line = late_commands_line({"guard_accepted": 540, "commands_rejected": 300, "late_commands": 560})
+    assert "560 of 840 received (66.7 %)" in line
+    assert late_commands_line({}) is None
+
+
+def test_summary_prints_integers_as_integers_and_one_clock():
+    lines = format_summary({"samples": 90000.0, "duration_s": 90.0, "max_abs_u_V": 3.14159,
+                            "p_b_MPa_min": 0.5, "p_b_MPa_max": 2.0, "latched_at_s": 53.6})
+    assert lines[0].split() == ["samples", "90000"]
+    assert "3.14 V" in lines[2] and "0.50 .. 2.00 MPa" in lines[3] and "53.60 s" in lines[4]
+    assert _run_clock("leakage applied at t=34.532 s", 4.482) == (pytest.approx(30.05), "leakage applied")
+    assert _run_clock("load 163 kg", 1.0) == (None, "load 163 kg")
