@@ -50,7 +50,7 @@ def examples(k: int) -> dict:
         "sensor_denoised": DenoisedSample(source="sim", seq=k, t=t, p_a=1.0 / 3, p_b=2e6, x=0.1, velocity=-0.05,
                                           acceleration=1e-300, jerk=-1e300, delay=96),
         "actuator_command": ActuatorCommand(source="ctl", seq=k, t=t, u=-6.4, sol_y=bool(k % 2),
-                                            reply_to=None if k == 0 else k - 1),
+                                            reply_to=None if k == 0 else k - 1, nonce="n0nce" if k % 2 else None),
         "actuator_state": ActuatorState(source="sim", seq=k, t=t, u=0.0, sol_y=False, sol_z=True, armed=True,
                                         tripped=False, reason='no command, "late"\nfor 50 ms' if k == 1 else ""),
         "control_status": ControlStatus(source="ctl", seq=k, t=t, mode="ftc", profile="dig-and-dump",
@@ -79,7 +79,7 @@ def assert_rows_equal(table, msgs) -> None:
         for col, value in flatten(msg).items():
             got = row[col]
             if value is None:
-                assert np.isnan(got)
+                assert got == "" if isinstance(got, str) else np.isnan(got), col  # absent: empty / NaN
             elif isinstance(value, float):
                 assert float(got) == value  # exact: repr round trip
             else:

@@ -12,7 +12,9 @@ model order without ``schema`` and ``version`` (those are in the manifest),
 a tuple field as ``name.0``, ``name.1``, a dict field (``FaultStatus.indicators``)
 as one ``name.<key>`` column per key. Values: floats in shortest round-trip
 form (``repr``, so reading gives the bits that were sent), booleans ``1``/``0``,
-an absent optional value as an empty cell, strings CSV-quoted where needed.
+an absent optional value as an empty cell, strings CSV-quoted where needed
+(an optional string, ``ActuatorCommand.nonce``, reads back absent for an
+empty cell: its empty string and its absence are one cell).
 Should a dict field bring other keys than the current segment's header, a new
 segment file starts with the new header; :func:`load_recording` joins the
 segments (a column missing from a segment reads as NaN).
@@ -65,7 +67,7 @@ FORMAT = "eha-recording"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 
-Kind = Literal["float", "int", "int?", "bool", "str"]
+Kind = Literal["float", "int", "int?", "bool", "str", "str?"]
 
 #: numpy dtype of each column kind on loading ("int?" is float so that absent values can be NaN).
 _DTYPES: dict[str, Any] = {"float": np.float64, "int": np.int64, "int?": np.float64, "bool": np.bool_}
@@ -155,9 +157,9 @@ def _scalar_kind(annotation: Any) -> str:
         raise TypeError(f"cannot record a field of type {base!r}")
     kind = kinds[base]
     if nullable:
-        if kind != "int":
+        if kind not in ("int", "str"):
             raise TypeError(f"cannot record an optional {kind}")
-        return "int?"
+        return kind + "?"
     return kind
 
 
@@ -212,6 +214,7 @@ _FORMAT = {
     "str": str,
     "bool": lambda v: "1" if v else "0",
     "int?": lambda v: "" if v is None else str(v),
+    "str?": lambda v: "" if v is None else str(v),
 }
 
 
@@ -394,7 +397,7 @@ def _read_rows(file: Path) -> tuple[list[str], list[list[str]]]:
 
 
 def _convert(cells: list[str], kind: str) -> NDArray:
-    if kind == "str":
+    if kind in ("str", "str?"):
         return np.array(cells, dtype=f"U{max(1, max(map(len, cells), default=1))}")
     if kind == "bool":
         return np.array([c == "1" for c in cells], dtype=np.bool_)
@@ -435,7 +438,7 @@ def load_stream(path: os.PathLike | str, name: str, manifest: Manifest | None = 
     n = sum(sizes)
     fields = []
     for col, kind in kinds.items():
-        if kind == "str":
+        if kind in ("str", "str?"):
             width = max((p[col].dtype.itemsize // 4 for p in parts if col in p), default=1)
             fields.append((col, f"U{width}"))
         else:
@@ -499,7 +502,7 @@ def export_stream(path: os.PathLike | str, name: str, output: os.PathLike | str,
     kinds = {c.name: c.kind for f in read_manifest(path).streams[name].files for c in f.columns}
     if columns is None:
         columns = [c for c, k in kinds.items() if k == "float" and c != "t"]
-    bad = [c for c in columns if kinds.get(c) in (None, "str") or c == "t"]
+    bad = [c for c in columns if kinds.get(c) in (None, "str", "str?") or c == "t"]
     if bad:
         raise ValueError(f"not numeric signal columns of {name!r}: {bad}; numeric: "
                          f"{[c for c, k in kinds.items() if k != 'str' and c != 't']}")

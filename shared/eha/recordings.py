@@ -9,10 +9,11 @@
   the manifest as JSON.
 
 :func:`convert` goes between any two formats without loss: every message
-reads back equal to the one recorded (floats bit for bit), with one
-documented exception inherited from the column layout: a dict entry
+reads back equal to the one recorded (floats bit for bit), with two
+documented exceptions inherited from the column layout: a dict entry
 (``FaultStatus.indicators``) whose value is NaN reads back as absent, because
-a column missing from a CSV segment is NaN.
+a column missing from a CSV segment is NaN; and an optional string that is
+empty (not absent) reads back as absent (one empty cell for both).
 """
 
 from __future__ import annotations
@@ -112,14 +113,14 @@ def to_array(model: type[Sample], messages: list[Sample]) -> NDArray:
     rows = [flatten(m) for m in messages]
     fields = []
     for col, kind in kinds.items():
-        if kind == "str":
-            fields.append((col, f"U{max((len(r[col]) for r in rows), default=1) or 1}"))
+        if kind in ("str", "str?"):
+            fields.append((col, f"U{max((len(r[col] or '') for r in rows), default=1) or 1}"))
         else:
             fields.append((col, _DTYPES[kind]))
     out = np.zeros(len(rows), dtype=fields)
     for col, kind in kinds.items():
-        if kind == "int?":
-            out[col] = [np.nan if r[col] is None else r[col] for r in rows]
+        if kind in ("int?", "str?"):
+            out[col] = [(np.nan if kind == "int?" else "") if r[col] is None else r[col] for r in rows]
         else:
             out[col] = [r.get(col, np.nan) for r in rows]
     return out
@@ -133,8 +134,9 @@ def _plan(model: type[Sample]) -> list[tuple[str, str, Any]]:
             continue
         base, nullable = _strip(info.annotation)
         origin = typing.get_origin(base)
-        plan.append((shown, "tuple" if origin is tuple else "dict" if origin is dict
-                     else "int?" if nullable else "scalar", len(typing.get_args(base)) if origin is tuple else 0))
+        kind = ("tuple" if origin is tuple else "dict" if origin is dict
+                else ("str?" if base is str else "int?") if nullable else "scalar")
+        plan.append((shown, kind, len(typing.get_args(base)) if origin is tuple else 0))
     return plan
 
 
@@ -154,6 +156,8 @@ def unflatten(model: type[Sample], table: NDArray) -> list[Sample]:
             elif kind == "int?":
                 v = columns[shown][i]
                 data[shown] = None if isinstance(v, float) and math.isnan(v) else int(v)
+            elif kind == "str?":
+                data[shown] = columns[shown][i] or None
             elif kind == "tuple":
                 data[shown] = tuple(columns[f"{shown}.{j}"][i] for j in range(n))
             else:
