@@ -276,6 +276,9 @@ def _log_tail(path: Path, lines: int = 3) -> str:
     return "".join(f"\n    {line}" for line in tail)
 
 
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 def _stop_on_sigterm() -> dict:
     """SIGTERM and SIGHUP end `eha up` like Ctrl-C does: services stopped, summary printed.
 
@@ -285,7 +288,17 @@ def _stop_on_sigterm() -> dict:
     def interrupt(signum, _frame):
         raise KeyboardInterrupt
 
-    return {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    return {sig: signal.signal(sig, interrupt) for sig in _STOP_SIGNALS}
+
+
+def _finish_stopping() -> None:
+    """A second Ctrl-C/SIGTERM while the services stop must not cut the (bounded) stop short."""
+
+    def noted(signum, _frame):
+        typer.echo(f"\n(signal {signum}: already stopping the services, at most a few seconds)", err=True)
+
+    for sig in _STOP_SIGNALS:
+        signal.signal(sig, noted)
 
 
 def up(
@@ -446,6 +459,7 @@ def up(
         interrupted = True
         typer.echo("\ninterrupted")
     finally:
+        _finish_stopping()
         sim_counters: dict[str, int] = {}
         try:
             for st in service_status(hub, tgt.keys, timeout=0.5):
