@@ -89,9 +89,19 @@ def calibrate(
     else:
         if fault:
             raise typer.BadParameter("--fault recordings need healthy RECORDINGS of the same rig")
-        model, note = calibrate_simulated(signal.value, tuple(seed or (0, 1, 2)), duration,
-                                          tuple(load or LOADS), fault_lpm, target_dof=target_dof,
-                                          quantile=quantile, margin=margin, created=created)
+        import sys
+
+        loads, seeds = tuple(load or LOADS), tuple(seed or (0, 1, 2))
+        with typer.progressbar(length=len(loads) * len(seeds), label=f"simulated runs of {duration:g} s",
+                               file=sys.stderr, show_eta=True, show_pos=True) as bar:
+
+            def step(done: int, total: int) -> None:
+                bar.length = total  # the healthy runs plus the reference-fault runs
+                bar.update(1)
+
+            model, note = calibrate_simulated(signal.value, seeds, duration, loads, fault_lpm,
+                                              target_dof=target_dof, quantile=quantile, margin=margin,
+                                              created=created, on_run=step)
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(model.model_dump_json(indent=2) + "\n")
     typer.echo(f"calibration ({note}) -> {output}")

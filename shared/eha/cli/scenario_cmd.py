@@ -97,7 +97,12 @@ def run(
         update["detection"] = {**spec.detection.model_dump(), **detection}
     if update:
         spec = ScenarioSpec.model_validate({**spec.model_dump(), **update})
-    result = run_scenario(spec)
+    import sys
+
+    # Progress on stderr, one step per load (each is a whole closed-loop run): the ETA is the mean run's.
+    with typer.progressbar(length=len(spec.loads), label=f"{spec.name}: {len(spec.loads)} loads",
+                           file=sys.stderr, show_eta=True, show_pos=True) as bar:
+        result = run_scenario(spec, on_run=lambda done, total: bar.update(1))
     paths = write_results(result, out, plots=plots)
     summary = result.summary()
     if show_json:

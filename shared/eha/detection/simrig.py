@@ -69,7 +69,7 @@ def scenario_signal(signal, load, seed, duration, faults=(), rate_hz=1000.0, sen
 
 def calibrate_simulated(signal="p_b", seeds=(0, 1, 2), duration=300.0, loads=LOADS,
                         fault_lpm=7.0, fault_loads=(163.0, 367.0), target_dof=0.8,
-                        quantile=0.99, margin=0.1, sensors=None, created=None):
+                        quantile=0.99, margin=0.1, sensors=None, created=None, on_run=None):
     """Calibrate the DoF of the simulated rig from healthy runs.
 
     Thresholds come from healthy runs at every load and seed.  ``C_DoF``
@@ -86,16 +86,28 @@ def calibrate_simulated(signal="p_b", seeds=(0, 1, 2), duration=300.0, loads=LOA
     model : DegreeOfFault
     note : str
         How ``C_DoF`` was obtained (also in ``model.source``).
+
+    ``on_run(done, total)``, if given, is called after each simulated run (progress display).
     """
     base = thesis_lab_rig().model_copy(update={"signal": signal})
-    healthy = [scenario_signal(signal, load, s, duration, sensors=sensors)
+    total = len(loads) * len(seeds) + (len(fault_loads) if fault_lpm else 0)
+    done = 0
+
+    def ran(x):
+        nonlocal done
+        done += 1
+        if on_run is not None:
+            on_run(done, total)
+        return x
+
+    healthy = [ran(scenario_signal(signal, load, s, duration, sensors=sensors))
                for load in loads for s in seeds]
     src = (f"simulated rig, signal {signal}, healthy loads {tuple(loads)} kg, "
            f"seeds {tuple(seeds)}, {duration:g} s each")
     kw = dict(settings=base, quantile=quantile, margin=margin, created=created)
     if fault_lpm:
         ref = (0.0, "leakage_lpm", float(fault_lpm))
-        fault = [scenario_signal(signal, load, max(seeds) + 1, duration, [ref], sensors=sensors)
+        fault = [ran(scenario_signal(signal, load, max(seeds) + 1, duration, [ref], sensors=sensors))
                  for load in fault_loads]
         note = f"reference fault {fault_lpm:g} L/min -> DoF {target_dof:g}"
         try:

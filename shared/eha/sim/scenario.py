@@ -360,8 +360,10 @@ def _run_one(spec: ScenarioSpec, load: float, ref: np.ndarray,
                      detected=np.asarray(detected, dtype=bool), latch_t=latch_t, metrics=metrics)
 
 
-def run_scenario(spec: ScenarioSpec) -> ScenarioResult:
+def run_scenario(spec: ScenarioSpec, on_run=None) -> ScenarioResult:
     """Run every load of ``spec``; pure (no I/O except reading a detector model file).
+
+    ``on_run(done, total)``, if given, is called after each load's run (progress display).
 
     Examples
     --------
@@ -375,7 +377,11 @@ def run_scenario(spec: ScenarioSpec) -> ScenarioResult:
     _, one = profile.sample(spec.rate_hz)
     ref = np.tile(np.asarray(one, dtype=np.float64), spec.repeats)
     model = detector_model(spec.detection) if spec.detection.enabled else None
-    runs = [_run_one(spec, m, ref, model) for m in spec.loads]
+    runs = []
+    for m in spec.loads:
+        runs.append(_run_one(spec, m, ref, model))
+        if on_run is not None:
+            on_run(len(runs), len(spec.loads))
     return ScenarioResult(spec=spec, runs=runs, detector_source=model.source if model else "off")
 
 
