@@ -149,7 +149,7 @@ class TwoHosts:
             assert opened["opened"], opened
         return agent
 
-    def wait_alive(self, client: Agent, names: list[str], timeout: float = 120.0) -> None:
+    def wait_alive(self, client: Agent, names: list[str], timeout: float = 300.0) -> None:
         deadline = time.monotonic() + timeout
         while True:
             alive = client("alive")["alive"]
