@@ -158,6 +158,8 @@ def test_fault_status_latches_the_arbiter_and_maintenance_clears_it(loop):
             seq += 1
 
     pub = threading.Thread(target=detector, daemon=True)
+    # A fault status counts only while its detector is alive (liveliness).
+    token = loop.session.liveliness().declare_token(loop.keys.alive("test-detector"))
     try:
         home(loop)
         cmd(loop, "gains", set="controller", kind="ftc")
@@ -192,6 +194,7 @@ def test_fault_status_latches_the_arbiter_and_maintenance_clears_it(loop):
         cmd(loop, "mode", mode="idle")
     finally:
         stop.set()
+        token.undeclare()
         stick.close()
         status.close()
         request(loop.session, loop.keys.command("control", "mode"), {"mode": "idle"})

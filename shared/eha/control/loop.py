@@ -183,6 +183,11 @@ class VelocityLoop:
         self.u_last = 0.0
         self.velocity = 0.0
 
+    def restart_measurement(self) -> None:
+        """Forget the velocity window (its source restarted); the controllers keep their state."""
+        self._buf, self._reg = regression_state(self.settings.velocity_window)
+        self.velocity = 0.0
+
     # -- run-time changes --------------------------------------------------------
     def set_mode(self, mode: str) -> None:
         if mode not in MODES:

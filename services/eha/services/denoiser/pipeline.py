@@ -43,6 +43,7 @@ from eha.conditioning.denoise import DenoiseOptions
 from eha.conditioning.derivatives import SavitzkyGolayDerivative
 from eha.conditioning.regression import regression_state, regression_step
 from eha.conditioning.streaming import StreamingDenoiser
+from eha.sanity import SampleLimits, bad_sample_reason  # re-exported: the limits are shared by every consumer
 
 __all__ = ["ConditioningConfig", "SampleLimits", "ConditionedBlock", "ConditioningPipeline", "bad_sample_reason"]
 
@@ -105,35 +106,6 @@ class ConditioningConfig(BaseModel):
         """Rows withheld after a restart (their velocity or derivative window was not full)."""
         return max(self.velocity_window - 1 - self.velocity_lag,
                    self.derivative_window - 1 - self.derivative_lag, 0)
-
-
-class SampleLimits(BaseModel):
-    """Physical range of a raw sample; anything outside (or non-finite) is a bad sample."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    p_min: float = Field(-1.0e6, description="lowest plausible pressure [Pa]")
-    p_max: float = Field(25.0e6, description="highest plausible pressure [Pa]")
-    x_max: float = Field(1.0, gt=0, description="largest plausible |x| [m]")
-
-
-def bad_sample_reason(p_a: float, p_b: float, x: float, limits: SampleLimits) -> str | None:
-    """Why a raw sample is unusable (``"non_finite"`` or ``"out_of_range"``), or None if it is fine.
-
-    Examples
-    --------
-    >>> lim = SampleLimits()
-    >>> bad_sample_reason(0.55e6, 0.55e6, 0.1, lim) is None
-    True
-    >>> bad_sample_reason(float("nan"), 0.0, 0.0, lim), bad_sample_reason(30e6, 0.0, 0.0, lim)
-    ('non_finite', 'out_of_range')
-    """
-    if not (np.isfinite(p_a) and np.isfinite(p_b) and np.isfinite(x)):
-        return "non_finite"
-    if not (limits.p_min <= p_a <= limits.p_max and limits.p_min <= p_b <= limits.p_max
-            and abs(x) <= limits.x_max):
-        return "out_of_range"
-    return None
 
 
 class ConditionedBlock(NamedTuple):
