@@ -123,6 +123,8 @@ class Manifest(BaseModel):
     started: str = Field(description="wall-clock start, ISO 8601 UTC")
     ended: str | None = Field(None, description="wall-clock end; None while recording (or after a crash)")
     complete: bool = Field(False, description="True once the recorder closed the files")
+    aborted: str | None = Field(None, description="why the recording stopped early (disk full, I/O error); "
+                                                  "the files then hold every complete row, as counted here")
     streams: dict[str, StreamInfo] = Field(default_factory=dict)
 
     @property
@@ -304,6 +306,53 @@ class _StreamWriter:
             self._fh = None
         self._sync()
 
+    def abort(self) -> int:
+        """Close after a write error: cut every file to its last complete row, count what is there.
+
+        Returns the number of messages counted as written that did not reach the files.
+        """
+        if self._fh is not None:
+            try:
+                self._fh.close()  # flushes what it can; the descriptor is released even if that fails
+            except OSError:
+                pass
+            self._fh = None
+        self._sync()
+        written = 0
+        last_row: list[str] | None = None
+        header: list[str] = []
+        for seg in self.info.files:
+            file = self.root / seg.file
+            if not file.exists():
+                seg.count = 0
+                continue
+            with open(file, "rb") as fh:
+                data = fh.read()
+            keep = data.rfind(b"\n") + 1
+            if keep < len(data):
+                with open(file, "r+b") as fh:
+                    fh.truncate(keep)
+            head, rows = _read_rows(file)
+            seg.count = len(rows)
+            written += len(rows)
+            if rows:
+                header, last_row = head, rows[-1]
+        lost = self.count - written
+        self.count = self.info.count = written
+        if last_row is not None and "seq" in header and "t" in header:
+            self.last = (int(last_row[header.index("seq")]), float(last_row[header.index("t")]))
+            self.info.last_seq, self.info.last_t = self.last
+        elif written == 0:
+            self.first = self.last = None
+            self.info.first_seq = self.info.first_t = self.info.last_seq = self.info.last_t = None
+        self.info.dropped += lost
+        return lost
+
+
+#: Space kept free for the final manifest: released when the recording ends, also on a full disk.
+RESERVE = ".eha-reserve"
+RESERVE_BYTES = 64 * 1024
+
 
 class RecordingWriter:
     """Write messages of several streams into a new recording directory.
@@ -325,7 +374,9 @@ class RecordingWriter:
     -----
     The manifest is written on creation, on every :meth:`flush` and on
     :meth:`close` (which sets ``complete``), so a crashed recorder leaves a
-    manifest that is at most one flush behind the CSV files.
+    manifest that is at most one flush behind the CSV files. On a write error
+    (disk full) :meth:`abort` cuts the files to their complete rows and writes a
+    manifest that counts exactly those, in the space reserved for it at creation.
     """
 
     def __init__(self, path: os.PathLike | str, rig: str, keys: dict[str, str], started: str,
@@ -344,6 +395,7 @@ class RecordingWriter:
             info = StreamInfo(key=key, schema=model.SCHEMA, version=model.model_fields["version"].default)
             self.manifest.streams[name] = info
             self._streams[name] = _StreamWriter(self.path, name, model, info)
+        (self.path / RESERVE).write_bytes(bytes(RESERVE_BYTES))
         self._write_manifest()
 
     def write(self, name: str, message: Sample) -> None:
@@ -367,8 +419,20 @@ class RecordingWriter:
         """Close the files, write the final manifest and return it."""
         for stream in self._streams.values():
             stream.close()
+        (self.path / RESERVE).unlink(missing_ok=True)
         self.manifest.ended = ended
         self.manifest.complete = True
+        self._write_manifest()
+        return self.manifest
+
+    def abort(self, reason: str, ended: str) -> Manifest:
+        """End the recording after a write error: the manifest then matches the complete rows on disk."""
+        for stream in self._streams.values():
+            stream.abort()
+        (self.path / RESERVE).unlink(missing_ok=True)
+        self.manifest.ended = ended
+        self.manifest.complete = True
+        self.manifest.aborted = reason
         self._write_manifest()
         return self.manifest
 

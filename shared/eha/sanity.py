@@ -218,3 +218,11 @@ class FreshStatus:
 
     def clear(self) -> None:
         self.value, self._arrived = None, -math.inf
+
+
+#: Largest payload accepted per kind of message [bytes]. A larger one is refused before it is
+#: copied out of the transport or decoded, counted as ``oversize:<key>`` (docs/robustness.md).
+#: The largest sample in normal operation is a FaultStatus with its indicators (under 1 kB).
+SAMPLE_PAYLOAD_LIMIT = 16 * 1024
+#: Command requests carry a few arguments (a gain set, a profile path): under 2 kB in practice.
+REQUEST_PAYLOAD_LIMIT = 64 * 1024

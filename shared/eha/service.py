@@ -30,6 +30,7 @@ from . import __version__
 from .codec import Decoder, decode_strict, encode
 from .keys import Keys
 from .messages import Ack, Message, Request, ServiceStatus
+from .sanity import REQUEST_PAYLOAD_LIMIT, SAMPLE_PAYLOAD_LIMIT
 from .settings import ServiceSettings
 
 M = TypeVar("M", bound=Message)
@@ -87,11 +88,25 @@ class Service:
             self.count(f"handler_error:{key}")
             log.exception("%s: handler for %s failed", self.instance, key)
 
+    def oversize(self, key: str, payload: Any, limit: int = SAMPLE_PAYLOAD_LIMIT) -> bool:
+        """True (counted ``oversize:<key>``, logged) if ``payload`` (bytes or ZBytes) exceeds ``limit``.
+
+        Checked before the payload is copied out of the transport: a 10 MB message
+        is refused without ever being buffered or decoded.
+        """
+        size = len(payload)
+        if size <= limit:
+            return False
+        self.decoder.reject(key, f"payload of {size} bytes exceeds the {limit}-byte limit")
+        self.count(f"oversize:{key}")
+        return True
+
     def subscribe(self, key: str, model: type[M], handler: Callable[[M], None]) -> None:
         """Subscribe ``key``; ``handler`` receives only decoded, validated messages."""
 
         def on_sample(sample: Any) -> None:
-            self.dispatch(key, model, handler, sample.payload.to_bytes())
+            if not self.oversize(key, sample.payload):
+                self.dispatch(key, model, handler, sample.payload.to_bytes())
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
@@ -109,6 +124,8 @@ class Service:
         busy = threading.Lock()
 
         def on_sample(sample: Any) -> None:
+            if self.oversize(key, sample.payload):
+                return
             with slot_lock:
                 if slot:
                     self.count(f"superseded:{key}")
@@ -147,6 +164,9 @@ class Service:
         key = self.keys.command(domain, verb)
 
         def on_query(query: Any) -> None:
+            if query.payload is not None and self.oversize(key, query.payload, REQUEST_PAYLOAD_LIMIT):
+                query.reply(key, encode(Ack(ok=False, service=self.instance, message="request too large")))
+                return
             payload = query.payload.to_bytes() if query.payload is not None else b""
             try:
                 request = decode_strict(Request, payload) if payload else Request()

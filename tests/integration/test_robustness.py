@@ -52,9 +52,15 @@ def controller(rig, *overrides: str, disarm: str = "answer"):
     try:
         yield act, proc
     finally:
-        if "controller" in rig.procs:
-            rig.stop("controller", timeout=15.0)
-        act.close()
+        try:
+            if "controller" in rig.procs:
+                rig.stop("controller", timeout=20.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+            raise
+        finally:
+            act.close()
 
 
 def cmd(rig, verb: str, timeout: float = 8.0, **args):

@@ -13,6 +13,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -108,15 +109,23 @@ def hub(
 
 @dataclass
 class Trace:
-    """What ``eha up`` collects from the control status stream for its summary."""
+    """What ``eha up`` collects from the control status stream for its summary.
 
-    t: list[float] = field(default_factory=list)
-    ref: list[float] = field(default_factory=list)
-    vel: list[float] = field(default_factory=list)
-    u: list[float] = field(default_factory=list)
-    p_a: list[float] = field(default_factory=list)
-    p_b: list[float] = field(default_factory=list)
-    latched: list[bool] = field(default_factory=list)
+    Running aggregates only, so that ``eha up``'s memory stays flat however long
+    it runs (a list per column grew by about 0.6 kB per sample: 38 MB a minute).
+    """
+
+    fault_at: float | None = None
+    t0: float | None = None
+    t_last: float = 0.0
+    n: int = 0
+    sq_err: float = 0.0
+    n_before: int = 0
+    sq_before: float = 0.0
+    max_abs_u: float = 0.0
+    p_a_range: tuple[float, float] = (math.inf, -math.inf)
+    p_b_range: tuple[float, float] = (math.inf, -math.inf)
+    latched_at: float = math.nan
     dof_set: float = 0.0
     note: str = ""
     last: ControlStatus | None = None
@@ -127,45 +136,51 @@ class Trace:
         with self.lock:
             self.last = st
             if st.mode != "idle":
-                self.t.append(st.t)
-                self.ref.append(st.reference)
-                self.vel.append(st.velocity)
-                self.u.append(st.u)
-                self.p_a.append(st.p_a)
-                self.p_b.append(st.p_b)
-                self.latched.append(st.latched)
+                if self.t0 is None:
+                    self.t0 = st.t
+                self.t_last = st.t
+                e2 = (st.reference - st.velocity) ** 2
+                self.n += 1
+                self.sq_err += e2
+                if self.fault_at is not None and st.t - self.t0 < self.fault_at:
+                    self.n_before += 1
+                    self.sq_before += e2
+                self.max_abs_u = max(self.max_abs_u, abs(st.u))
+                self.p_a_range = (min(self.p_a_range[0], st.p_a), max(self.p_a_range[1], st.p_a))
+                self.p_b_range = (min(self.p_b_range[0], st.p_b), max(self.p_b_range[1], st.p_b))
+                if st.latched and math.isnan(self.latched_at):
+                    self.latched_at = st.t - self.t0
                 self.dof_set = max(self.dof_set, st.dof_set)
         if st.done:
             self.note = st.note
             self.done.set()
 
-    def summary(self, fault_at: float | None = None) -> dict[str, float]:
-        import numpy as np
-
+    def run_time(self, st: ControlStatus | None) -> float | None:
+        """Time into the run of ``st`` [s], or None before the run's first sample."""
         with self.lock:
-            if not self.t:
+            return None if st is None or self.t0 is None else st.t - self.t0
+
+    def summary(self) -> dict[str, float]:
+        with self.lock:
+            if not self.n:
                 return {}
-            t = np.asarray(self.t) - self.t[0]
-            err = np.asarray(self.ref) - np.asarray(self.vel)
             extra: dict[str, float] = {}
-            if fault_at is not None:
-                before, after = err[t < fault_at], err[t >= fault_at]
-                if before.size:
-                    extra["rmse_before_fault"] = float(np.sqrt(np.mean(before**2)))
-                if after.size:
-                    extra["rmse_after_fault"] = float(np.sqrt(np.mean(after**2)))
-            latched = np.asarray(self.latched)
-            extra["latched_at_s"] = float(t[np.argmax(latched)]) if latched.any() else math.nan
+            if self.fault_at is not None:
+                if self.n_before:
+                    extra["rmse_before_fault"] = math.sqrt(self.sq_before / self.n_before)
+                if self.n > self.n_before:
+                    extra["rmse_after_fault"] = math.sqrt((self.sq_err - self.sq_before) / (self.n - self.n_before))
+            extra["latched_at_s"] = self.latched_at
             extra["dof_set"] = self.dof_set
             return {
-                "samples": float(len(self.t)),
-                "duration_s": self.t[-1] - self.t[0],
-                "rmse_m_s": float(np.sqrt(np.mean(err**2))),
-                "max_abs_u_V": float(np.max(np.abs(self.u))),
-                "p_a_MPa_min": float(np.min(self.p_a)) / 1e6,
-                "p_a_MPa_max": float(np.max(self.p_a)) / 1e6,
-                "p_b_MPa_min": float(np.min(self.p_b)) / 1e6,
-                "p_b_MPa_max": float(np.max(self.p_b)) / 1e6,
+                "samples": float(self.n),
+                "duration_s": self.t_last - self.t0,
+                "rmse_m_s": math.sqrt(self.sq_err / self.n),
+                "max_abs_u_V": self.max_abs_u,
+                "p_a_MPa_min": self.p_a_range[0] / 1e6,
+                "p_a_MPa_max": self.p_a_range[1] / 1e6,
+                "p_b_MPa_min": self.p_b_range[0] / 1e6,
+                "p_b_MPa_max": self.p_b_range[1] / 1e6,
                 **extra,
             }
 
@@ -380,27 +395,22 @@ def up(
                       "--set", f"plant_model={plant}", "--set", f"truth_seed={plant_seed}"],
     }
     procs: dict[str, subprocess.Popen] = {}
-    trace = Trace()
+    trace = Trace(fault_at=fault_at)
     decoder = Decoder()
     key = tgt.keys.control_status
 
     # The callback only keeps the bytes: decoding there would slow the transport down
-    # enough for Zenoh to drop status samples; the main loop decodes them.
-    payloads: list[bytes] = []
+    # enough for Zenoh to drop status samples; the main loop decodes (and releases) them.
+    payloads: deque[bytes] = deque()
 
     def on_status(sample) -> None:
-        payloads.append(sample.payload.to_bytes())
-
-    decoded = 0
+        payloads.append(sample.payload.to_bytes())  # deque.append/popleft are atomic under the GIL
 
     def drain() -> None:
-        nonlocal decoded
-        n = len(payloads)
-        for payload in payloads[decoded:n]:
-            msg = decoder.decode(key, ControlStatus, payload)
+        for _ in range(len(payloads)):
+            msg = decoder.decode(key, ControlStatus, payloads.popleft())
             if msg is not None:
                 trace.add(msg)
-        decoded = n
 
     interrupted = False
     previous_handlers = _stop_on_sigterm()
@@ -438,10 +448,11 @@ def up(
             time.sleep(0.05)
             drain()
             st = trace.last
-            run_t = (st.t - trace.t[0]) if (st is not None and trace.t) else 0.0
-            while pending and st is not None and trace.t and run_t >= pending[0][0]:
+            started = trace.run_time(st)
+            run_t = started if started is not None else 0.0
+            while pending and started is not None and run_t >= pending[0][0]:
                 when, verb, args = pending.pop(0)
-                at, what = _run_clock(request(hub, tgt.keys.command("sim", verb), args).message, trace.t[0])
+                at, what = _run_clock(request(hub, tgt.keys.command("sim", verb), args).message, trace.t0)
                 typer.echo(("\n" if tty else "") + f"[t={run_t if at is None else at:7.2f} s] {what}")
             if live and st is not None and time.monotonic() - last_print > (0.2 if tty else 5.0):
                 last_print = time.monotonic()
@@ -473,7 +484,7 @@ def up(
             signal.signal(sig, handler)
         if secure_dir is not None:
             shutil.rmtree(secure_dir, ignore_errors=True)  # this run's keys: nobody needs them afterwards
-    summary = trace.summary(fault_at)
+    summary = trace.summary()
     typer.echo("")
     if not summary:
         fail("no control status received")

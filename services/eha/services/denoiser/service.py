@@ -92,6 +92,8 @@ class DenoiserService(Service):
         key = self.keys.sensor_raw
 
         def on_sample(sample: Any) -> None:
+            if self.oversize(key, sample.payload):
+                return
             try:
                 self._queue.put_nowait(sample.payload.to_bytes())
             except queue.Full:

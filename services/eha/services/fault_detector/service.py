@@ -143,7 +143,8 @@ class FaultDetectorService(Service):
                 sample = self._sub.try_recv()
                 if sample is None:
                     break
-                payloads.append(sample.payload.to_bytes())
+                if not self.oversize(self.keys.sensor_raw, sample.payload):
+                    payloads.append(sample.payload.to_bytes())
             if not payloads:
                 continue
             try:
@@ -228,7 +229,8 @@ class FaultDetectorService(Service):
                 sample = self._sub.try_recv()
                 if sample is None:
                     break
-                payloads.append(sample.payload.to_bytes())
+                if not self.oversize(self._key, sample.payload):
+                    payloads.append(sample.payload.to_bytes())
             if not payloads:
                 continue
             try:

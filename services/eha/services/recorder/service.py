@@ -90,6 +90,7 @@ class RecorderService(Service):
         self.cfg = settings
         self._lock = threading.Lock()  # guards _rec and the writer
         self._rec: _Recording | None = None
+        self._aborted: dict[str, Any] | None = None  # the last recording stopped by a write error
         self._wake = threading.Event()
 
     def setup(self) -> None:
@@ -127,7 +128,12 @@ class RecorderService(Service):
     def _appender(self, rec: _Recording, name: str, limit: int):
         backlog, overflow = rec.backlog, rec.overflow
 
+        key = rec.writer.manifest.streams[name].key
+
         def on_sample(sample: Any) -> None:
+            if self.oversize(key, sample.payload):  # refused before it is copied into the backlog
+                overflow[name] += 1
+                return
             if len(backlog) >= limit:
                 overflow[name] += 1
                 return
@@ -167,14 +173,51 @@ class RecorderService(Service):
                 if self._rec is not None:
                     try:
                         self._drain(self._rec)
+                    except OSError as exc:
+                        self._abort(exc)
                     except Exception:
                         self.count("writer_error")
                         log.exception("%s: writing the recording failed", self.instance)
+
+    def _abort(self, exc: OSError) -> None:
+        """Stop the recording after a write error (caller holds the lock); the recorder is free again.
+
+        Every complete row stays, the manifest counts exactly those and names the reason;
+        ``recorder/cmd/stop`` then answers with that reason, ``eha status`` shows
+        ``recording_aborted:<errno name>``.
+        """
+        rec, self._rec = self._rec, None
+        for sub in rec.subscribers:
+            try:
+                sub.undeclare()
+            except Exception:  # the session may be going down with us: the subscriber goes with it
+                log.debug("undeclare failed", exc_info=True)
+        rec.backlog.clear()
+        import errno
+
+        kind = errno.errorcode.get(exc.errno, "EIO") if exc.errno else "EIO"
+        reason = f"{kind}: {exc.strerror or exc}"
+        self.count(f"recording_aborted:{kind}")
+        try:
+            if hasattr(rec.writer, "abort"):
+                manifest = rec.writer.abort(reason, ended=_now())
+            else:  # MCAP: its reader ends a cut file at the last complete record
+                rec.writer.close(ended=_now())
+                manifest = rec.writer.manifest
+            counts = {n: st.count for n, st in manifest.streams.items()}
+        except OSError as again:
+            counts = {}
+            reason += f" (and the final manifest could not be written: {again})"
+        self._aborted = {"path": str(rec.writer.path), "reason": reason, "counts": counts}
+        log.error("%s: recording %s stopped: %s; kept %s", self.instance, rec.writer.path, reason, counts)
 
     def _stop(self) -> tuple[bool, str, dict[str, Any]]:
         with self._lock:
             rec = self._rec
             if rec is None:
+                if self._aborted is not None:
+                    aborted, self._aborted = self._aborted, None
+                    return False, f"the recording to {aborted['path']} stopped: {aborted['reason']}", aborted
                 return False, "not recording", {}
             for sub in rec.subscribers:
                 sub.undeclare()

@@ -1,0 +1,89 @@
+"""A full disk stops the recording cleanly: complete rows kept, manifest matching, recorder free again."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+
+import pytest
+
+from eha.client import request
+from eha.codec import decode_strict
+from eha.messages import ServiceStatus
+from eha.recording import load_recording, read_manifest
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def tiny_fs(tmp_path):
+    """A 256 KiB tmpfs (root only: the test is skipped elsewhere), unmounted afterwards."""
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mnt)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    try:
+        yield mnt
+    finally:
+        if subprocess.run(["umount", str(mnt)], capture_output=True).returncode != 0:
+            subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def counters(rig) -> dict[str, int]:
+    for reply in rig.session.get(rig.keys.status("recorder"), timeout=3.0):
+        if reply.ok is not None:
+            return decode_strict(ServiceStatus, reply.ok.payload.to_bytes()).counters
+    return {}
+
+
+def test_disk_full_stops_the_recording_with_a_reason_and_frees_the_recorder(rig, tiny_fs, tmp_path):
+    rig.start("simulator", "timing=realtime")
+    rig.start("recorder", "flush_interval_s=0.2")
+    cmd = lambda verb, args=None: request(rig.session, rig.keys.command("recorder", verb), args or {}, timeout=10.0)  # noqa: E731
+    path = tiny_fs / "rec"
+    assert cmd("start", {"path": str(path), "streams": ["sensor_raw", "sim_truth", "actuator_state"]}).ok
+    deadline = time.monotonic() + 60.0
+    while not counters(rig).get("recording_aborted:ENOSPC"):
+        assert time.monotonic() < deadline, "the disk never filled"
+        time.sleep(0.3)
+    stop = cmd("stop")
+    assert not stop.ok and "ENOSPC" in stop.message  # the reason, once
+    manifest = read_manifest(path)
+    assert manifest.aborted.startswith("ENOSPC") and manifest.complete
+    data = load_recording(path)
+    for name, info in manifest.streams.items():
+        for seg in info.files:
+            raw = (path / seg.file).read_bytes()
+            assert raw.endswith(b"\r\n"), f"{seg.file} ends mid-row"
+        assert info.count == data[name].size > 0
+        assert info.last_seq == int(data[name]["seq"][-1])
+    # Free again: a new recording on a disk with room works.
+    again = tmp_path / "again"
+    assert cmd("start", {"path": str(again), "streams": ["sensor_raw"]}).ok
+    time.sleep(0.5)
+    ok = cmd("stop")
+    assert ok.ok and ok.state["counts"]["sensor_raw"] > 0
+    assert read_manifest(again).aborted is None
+    rig.stop("recorder")
+    rig.stop("simulator")
+
+
+def test_a_10_mb_payload_is_refused_before_it_is_buffered(rig, tmp_path):
+    rig.start("recorder")
+    cmd = lambda verb, args=None: request(rig.session, rig.keys.command("recorder", verb), args or {}, timeout=10.0)  # noqa: E731
+    assert cmd("start", {"path": str(tmp_path / "r"), "streams": ["sensor_raw"]}).ok
+    import zenoh
+
+    key = f"oversize:{rig.keys.sensor_raw}"
+    deadline = time.monotonic() + 30.0
+    while counters(rig).get(key, 0) < 3:  # the subscription reaches the hub some time after start
+        assert time.monotonic() < deadline, counters(rig)
+        rig.session.put(rig.keys.sensor_raw, bytes(10 * 1024 * 1024),
+                        congestion_control=zenoh.CongestionControl.BLOCK)
+        time.sleep(0.3)
+    refused = counters(rig)[key]
+    stop = cmd("stop")
+    assert stop.ok and stop.state["dropped"]["sensor_raw"] == refused and stop.state["counts"]["sensor_raw"] == 0
+    rig.stop("recorder")

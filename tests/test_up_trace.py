@@ -1,0 +1,51 @@
+"""eha up's run summary: running aggregates equal the full-trace figures, and memory stays flat."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from eha.cli.up import Trace
+from eha.messages import ControlStatus
+
+
+def status(k: int, rng) -> ControlStatus:
+    return ControlStatus(source="c", seq=k, t=10.0 + k * 1e-3, mode="reference", reference=0.05,
+                         velocity=float(0.05 + 0.01 * rng.standard_normal()), error=0.0, u=float(6 * np.sin(k / 50)),
+                         weights=(1.0, 0.0), sol_y=False, sol_z=False, p_a=float(1e6 + k), p_b=float(2e6 - k), x=0.0,
+                         dof_set=0.0, latched=k >= 700)
+
+
+def test_summary_matches_the_full_trace():
+    rng = np.random.default_rng(1)
+    msgs = [status(k, rng) for k in range(1000)]
+    trace = Trace(fault_at=0.4)
+    for m in msgs:
+        trace.add(m)
+    err = np.array([m.reference - m.velocity for m in msgs])
+    t = np.array([m.t for m in msgs]) - msgs[0].t
+    s = trace.summary()
+    assert s["samples"] == 1000 and s["duration_s"] == pytest.approx(0.999)
+    assert s["rmse_m_s"] == pytest.approx(np.sqrt(np.mean(err**2)))
+    assert s["rmse_before_fault"] == pytest.approx(np.sqrt(np.mean(err[t < 0.4] ** 2)))
+    assert s["rmse_after_fault"] == pytest.approx(np.sqrt(np.mean(err[t >= 0.4] ** 2)))
+    assert s["max_abs_u_V"] == pytest.approx(max(abs(m.u) for m in msgs))
+    assert s["p_a_MPa_max"] == pytest.approx(1.000999) and s["p_b_MPa_min"] == pytest.approx(1.999001)
+    assert s["latched_at_s"] == pytest.approx(0.7)
+
+
+def test_memory_is_flat_however_long_the_run():
+    rng = np.random.default_rng(2)
+    msg = status(1, rng)
+    trace = Trace()
+    for _ in range(1000):
+        trace.add(msg)
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for _ in range(50_000):  # 50 s at 1 kHz
+        trace.add(msg)
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    assert grown < 10_000, grown  # a list per column would hold ~10 MB by now
