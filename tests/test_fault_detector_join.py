@@ -17,12 +17,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from eha.codec import decode_strict
+from eha.codec import decode_strict, encode
 from eha.control.arbiter import DofLatch
 from eha.detection.flow_balance import FlowDecision, FlowDecisionResult, default_model, flow_blocks, flow_estimates
 from eha.detection.simrig import flow_record, simulate
 from eha.messages import ActuatorCommand, Request, SensorSample
 from eha.safety import GuardSettings
+from eha.sanity import SourceSequence
 from eha.services.fault_detector.flow import FlowMonitor, FlowRows, pair_applied
 from eha.services.fault_detector.service import FaultDetectorService, FaultDetectorSettings
 
@@ -55,7 +56,9 @@ def detector() -> FaultDetectorService:
 
 def detector_rows(payloads) -> FlowRows:
     """The rows the flow-balance detector builds from these ``sensor/raw`` payloads."""
-    blocks = detector()._flow_blocks(payloads)
+    det = detector()
+    det._sequence = SourceSequence()  # each call is a stream of its own, not a restart of the last one
+    blocks = det._flow_blocks(payloads)
     assert len(blocks) <= 1
     return pair_applied(blocks[0][2])[0] if blocks else FlowRows(*[[]] * 8)
 
@@ -302,3 +305,19 @@ def test_settings_default_to_the_flow_balance():
     assert s.method == "flow_balance" and s.flow_calibration == ""
     with pytest.raises(ValueError):
         FaultDetectorSettings(method="kalman")
+
+
+def test_one_wild_seq_restarts_the_flow_stream_instead_of_dropping_what_follows():
+    # Issue 11: one sample with seq = 2**62 made the join drop the next 2970 real samples.
+    det = FaultDetectorService(FaultDetectorSettings(), RecordingSession())
+
+    def payload(k):
+        return encode(SensorSample(source="sim", seq=k, t=k * 1e-3, p_a=1e6, p_b=1e6, x=0.0, dt=1e-3))
+
+    det._process_flow([payload(k) for k in range(100)])
+    det._process_flow([payload(2**62)] + [payload(k) for k in range(100, 300)])
+    det._process_flow([payload(k) for k in range(300, 400)])
+    assert det.monitor.stale == 0
+    assert det.events["source_restarts"] == 2
+    blocks = det._flow_blocks([payload(k) for k in range(400, 410)])
+    assert [len(rows) for *_, rows, _ in blocks] == [10]

@@ -35,11 +35,13 @@ def test_duplicates_gaps_and_backwards():
 
 
 def test_sample_time_that_does_not_fit_its_seq_is_a_restart():
-    chk = SourceSequence(SequenceSettings(time_tolerance=0.5))
+    chk = SourceSequence(SequenceSettings(max_time_jump_s=1.0))
     assert chk.check("sim", 0, 0.0, DT) == "first"
     assert chk.check("sim", 1, 0.001, DT) == "next"
     assert chk.check("sim", 2, 7.0, DT) == "restart"  # the clock jumped by 7 s
     assert chk.check("sim", 3, 7.001, DT) == "next"
+    assert chk.check("sim", 4, 7.0015, DT) == "next"  # a rig's timestamp jitter is not a restart
+    assert chk.check("sim", 5, 7.0005, DT) == "restart"  # but its clock going backwards is
 
 
 def test_sources_are_independent():

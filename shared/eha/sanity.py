@@ -6,7 +6,7 @@ the same questions before it lets a sample into its state:
 * :class:`SourceSequence` -- is this sample the next one of its source? A
   repeated ``seq`` is a duplicate; a ``seq`` going backwards, or jumping
   forward by more than ``max_gap`` samples, or a sample time that does not fit
-  its ``seq`` is a **restart** of the source: the consumer resets its windows
+  its ``seq`` (going backwards, or off by more than ``max_time_jump_s``) is a **restart** of the source: the consumer resets its windows
   and carries on from this sample. It never waits for the sequence to "catch
   up" (one sample with ``seq = 2**62`` must not blind a consumer to the real
   stream that follows).
@@ -52,8 +52,9 @@ class SequenceSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     max_gap: int = Field(1000, ge=1, description="a forward seq jump beyond this many samples is a restart")
-    time_tolerance: float = Field(0.5, gt=0, description="sample time off its seq by more than this many "
-                                                         "periods is a restart of the source")
+    max_time_jump_s: float = Field(1.0, gt=0, description="a sample time off its seq by more than this "
+                                                          "(or going backwards) is a restart of the source [s]; "
+                                                          "generous, since a rig stamps samples with its clock")
 
 
 def bad_sample_reason(p_a: float, p_b: float, x: float, limits: SampleLimits) -> str | None:
@@ -119,7 +120,8 @@ class SourceSequence:
             return "duplicate"
         step = seq - last_seq
         s = self.settings
-        if step < 0 or step > s.max_gap or not math.isfinite(t) or abs((t - last_t) - step * dt) > s.time_tolerance * dt:
+        if (step < 0 or step > s.max_gap or not math.isfinite(t) or t < last_t
+                or abs((t - last_t) - step * dt) > s.max_time_jump_s):
             self._last[source] = (seq, t)
             self.counters["restarts"] += 1
             return "restart"

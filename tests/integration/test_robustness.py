@@ -46,9 +46,9 @@ def counters(rig, name: str = "controller") -> dict[str, int]:
 
 
 @contextmanager
-def controller(rig, *overrides: str, disarm: str = "answer"):
+def controller(rig, *overrides: str, disarm: str = "answer", request_timeout_s: float = 5.0):
     act = FakeActuator(rig.session, rig.keys, disarm=disarm)
-    proc = rig.start("controller", *overrides)
+    proc = rig.start("controller", f"request_timeout_s={request_timeout_s}", *overrides)
     try:
         yield act, proc
     finally:
@@ -69,7 +69,7 @@ def cmd(rig, verb: str, timeout: float = 8.0, **args):
 
 def test_a_disarm_that_never_answers_costs_no_thread_per_sample(rig):
     # The issue: with actuator/cmd/disarm unanswered, 25 -> 1731 threads in 2 s and status unanswered.
-    with controller(rig, disarm="hang") as (act, proc):
+    with controller(rig, disarm="hang", request_timeout_s=2.0) as (act, proc):
         base = threads_of(proc.pid)
         worst_threads, worst_latency = base, 0.0
         stop = threading.Event()
@@ -98,7 +98,7 @@ def test_a_disarm_that_never_answers_costs_no_thread_per_sample(rig):
             stop.set()
             watcher.join(3)
         assert not ack.ok and "did not confirm the disarm" in ack.message
-        assert stop_s < 6.0  # bounded by the request timeouts, not by a backlog
+        assert stop_s < 2 * 2.0 + 2.0  # bounded by the request timeouts, not by a backlog
         assert worst_threads <= base + 2, (base, worst_threads)
         assert worst_latency < 0.5, worst_latency
         c = counters(rig)
@@ -168,22 +168,27 @@ def test_outside_disarm_goes_idle_with_a_note_and_rearm_ramps_from_zero(rig):
             status.close()
 
 
+# The detector's process only holds its liveliness token; the test publishes its statuses, so that
+# the indication starts exactly when the test wants it (a latch needs 2 s of it).
 FAKE_DETECTOR = """
 import sys, time, zenoh
-from eha.codec import encode
 from eha.keys import Keys
-from eha.messages import FaultStatus
 from eha.zenoh_config import ZenohSettings, to_zenoh_config
 keys = Keys(sys.argv[2])
 with zenoh.open(to_zenoh_config(ZenohSettings(rig=sys.argv[2], connect=[sys.argv[1]]))) as s:
     token = s.liveliness().declare_token(keys.alive("fake-detector"))
-    seq = 0
     while True:
-        s.put(keys.fault_dof, encode(FaultStatus(source="fake-detector", seq=seq, t=seq * 0.005, dof=0.75,
-            dof_sigma=0.5, dof_l=0.5, dof_4=0.5, detected=True, window_t0=0.0, window_t1=seq * 0.005)))
-        seq += 1
-        time.sleep(0.005)
+        time.sleep(1)
 """
+
+
+def indicate(rig, seconds: float, source: str = "fake-detector") -> None:
+    """Publish a detected leak (DoF 0.75) every 5 ms for ``seconds``."""
+    for seq in range(int(seconds / 0.005)):
+        rig.session.put(rig.keys.fault_dof, encode(FaultStatus(
+            source=source, seq=seq, t=seq * 0.005, dof=0.75, dof_sigma=0.5, dof_l=0.5, dof_4=0.5, detected=True,
+            window_t0=0.0, window_t1=0.0)))
+        time.sleep(0.005)
 
 
 @pytest.mark.parametrize("kill", [True, False], ids=["detector-killed", "detector-alive"])
@@ -194,15 +199,16 @@ def test_a_killed_detector_latches_nothing(rig, kill):
         try:
             rig.wait_alive("fake-detector", detector, timeout=60.0)
             assert cmd(rig, "mode", mode="joystick-reference").ok
-            time.sleep(0.8)  # detecting, not yet latched (2 s hold)
             if kill:
+                indicate(rig, 0.8)  # detecting, not yet latched (2 s hold)
                 detector.send_signal(signal.SIGKILL)
                 detector.wait(5)
-                items = status.wait_for(lambda xs: sum("not alive" in x.note for x in xs) > 3000, 20.0)
+                items = status.wait_for(lambda xs: sum("not alive" in x.note for x in xs) > 3000, 30.0)
                 assert not any(x.latched for x in items)
                 assert counters(rig)["fault_status_unusable"] >= 1
             else:
                 # The same indication from a live detector does latch: the test can fail.
+                indicate(rig, 4.0)
                 status.wait_for(lambda xs: any(x.latched for x in xs), 20.0)
             assert cmd(rig, "stop").ok
         finally:
@@ -217,14 +223,25 @@ def test_a_silent_detector_latches_nothing(rig):
         token = rig.session.liveliness().declare_token(rig.keys.alive("quiet-detector"))
         try:
             assert cmd(rig, "mode", mode="joystick-reference").ok
-            for seq in range(100):  # 0.5 s of indication, then silence (alive, but wedged)
-                rig.session.put(rig.keys.fault_dof, encode(FaultStatus(
-                    source="quiet-detector", seq=seq, t=seq * 0.005, dof=0.75, dof_sigma=0.5, dof_l=0.5,
-                    dof_4=0.5, detected=True, window_t0=0.0, window_t1=0.0)))
-                time.sleep(0.005)
+            indicate(rig, 0.5, source="quiet-detector")  # then silence: alive, but wedged
             items = status.wait_for(lambda xs: sum("old" in x.note for x in xs) > 3000, 20.0)
             assert not any(x.latched for x in items)
             assert cmd(rig, "stop").ok
         finally:
             token.undeclare()
             status.close()
+
+
+def test_the_simulator_publishes_a_final_safe_state_when_it_stops(rig):
+    from eha.messages import ActuatorState
+
+    rig.start("simulator", "timing=realtime")
+    states = rig.collect(rig.keys.actuator_state, ActuatorState)
+    try:
+        assert request(rig.session, rig.keys.command("actuator", "arm"), timeout=10.0).ok
+        states.wait_for(lambda xs: any(x.armed for x in xs), 10.0)
+        assert rig.stop("simulator") == 0
+        last = states.wait_for(lambda xs: xs and xs[-1].reason == "service stopping", 10.0)[-1]
+        assert not last.armed and last.u == 0.0 and not last.sol_y and not last.sol_z
+    finally:
+        states.close()

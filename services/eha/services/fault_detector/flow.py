@@ -150,6 +150,12 @@ class FlowMonitor:
                                 rows.x[s], rows.p_a[s], rows.p_b[s])
         return [self._status(e, self.decision.update(e)) for e in est]
 
+    def restart_stream(self) -> None:
+        """The source restarted (``eha.sanity.SourceSequence``): start again from the next sample."""
+        if self._stream is not None:
+            self._restart()
+        self._stream, self._waiting = None, None
+
     def _restart(self) -> None:
         self.balance.reset()
         self.decision.reset()

@@ -52,7 +52,7 @@ from eha.detection.dof import DegreeOfFault
 from eha.detection.flow_balance import FlowBalanceModel, default_model
 from eha.messages import DenoisedSample, Request, SensorSample
 from eha.service import Service, service_main
-from eha.services.denoiser.pipeline import SampleLimits, bad_sample_reason
+from eha.sanity import SampleLimits, SequenceSettings, SourceSequence, bad_sample_reason
 from eha.services.fault_detector.flow import FlowMonitor, FlowRows
 from eha.services.fault_detector.monitor import FaultMonitor
 from eha.settings import ServiceSettings
@@ -87,6 +87,8 @@ class FaultDetectorSettings(ServiceSettings):
         default="denoised", description="fractal: sensor/denoised from the denoiser, or sensor/raw denoised here")
     calibration: str = Field(default="", description="fractal: DoF calibration JSON (empty: packaged simulated rig)")
     limits: SampleLimits = Field(default_factory=SampleLimits)
+    sequence: SequenceSettings = Field(default_factory=SequenceSettings,
+                                       description="flow balance: when a seq jump is a restart of the source")
     queue_size: int = Field(default=16384, ge=16, description="capacity of the sample channel / queue")
     dormant_status_every: int = Field(default=1000, ge=1, description="samples between dormant statuses")
     batch_s: float = Field(default=0.02, ge=0, le=1.0, description="worker wake-up period [s]: "
@@ -107,6 +109,7 @@ class FaultDetectorService(Service):
         self.cfg = settings
         self._lock = threading.Lock()
         self._since_dormant_status = 0
+        self._sequence = SourceSequence(settings.sequence)
         name = settings.instance or self.name
         if settings.method == "flow_balance":
             self.flow_model = load_flow_model(settings.flow_calibration)
@@ -154,28 +157,48 @@ class FaultDetectorService(Service):
                 self.count("worker_error")
                 log.exception("%s: processing failed", self.instance)
 
-    def _flow_blocks(self, payloads: list[bytes]) -> list[tuple[str, float, FlowRows]]:
-        """Decoded, plausible samples as blocks of one ``(source, dt)``, in order of arrival."""
-        msgs = [m for m in (self._checked(self.keys.sensor_raw, SensorSample, p) for p in payloads) if m is not None]
+    def _flow_blocks(self, payloads: list[bytes]) -> list[tuple[str, float, FlowRows, bool]]:
+        """Decoded, plausible samples as blocks of one ``(source, dt)``, in order of arrival.
+
+        The fourth field says that the source restarted before the block (``eha.sanity``:
+        seq backwards or far ahead); the monitor then starts again instead of waiting for
+        the sequence to catch up (one ``seq = 2**62`` would otherwise drop everything after it).
+        """
+        msgs, restarts = [], set()
+        for p in payloads:
+            m = self._checked(self.keys.sensor_raw, SensorSample, p)
+            if m is None:
+                continue
+            verdict = self._sequence.check(m.source, m.seq, m.t, m.dt)
+            if verdict == "duplicate":
+                self.decoder.reject(self.keys.sensor_raw, f"seq {m.seq} repeated")
+                continue
+            if verdict == "restart":
+                self.count("source_restarts")
+                log.warning("%s: %s restarted (seq %d): estimate restarted", self.instance, m.source, m.seq)
+                restarts.add(len(msgs))
+            msgs.append(m)
         blocks, start = [], 0
         for k in range(1, len(msgs) + 1):
-            if k == len(msgs) or (msgs[k].source, msgs[k].dt) != (msgs[start].source, msgs[start].dt):
+            if k == len(msgs) or k in restarts or (msgs[k].source, msgs[k].dt) != (msgs[start].source, msgs[start].dt):
                 block = msgs[start:k]
                 rows = FlowRows([m.seq for m in block], [m.t for m in block], [m.x for m in block],
                                 [m.p_a for m in block], [m.p_b for m in block], [m.applied_u for m in block],
                                 [m.applied_sol_y for m in block], [m.applied_sol_z for m in block])
-                blocks.append((block[0].source, block[0].dt, rows))
+                blocks.append((block[0].source, block[0].dt, rows, start in restarts))
                 start = k
         return blocks
 
     def _process_flow(self, payloads: list[bytes]) -> None:
         mon = self.monitor
         blocks = self._flow_blocks(payloads)
-        samples = sum(len(rows) for _, _, rows in blocks)
+        samples = sum(len(rows) for _, _, rows, _ in blocks)
         self.count("samples", samples)
         gaps, stale = mon.gaps, mon.stale
         out = []
-        for source, dt, rows in blocks:
+        for source, dt, rows, restarted in blocks:
+            if restarted:
+                mon.restart_stream()
             out.extend(mon.push(source, dt, rows))
         if mon.gaps > gaps:
             self.count("sequence_gaps", mon.gaps - gaps)

@@ -268,6 +268,13 @@ class IoBridgeService(Service):
             self.hw.deactivate()
         except HardwareError as exc:
             log.error("%s: safe state on exit failed: %s", self.instance, exc)
+        else:
+            # The last word on the actuator key is the safe state (not the last armed one).
+            with self._lock:
+                k = self._seq
+            self.publish(self.keys.actuator_state, ActuatorState(
+                source=self.instance, seq=k, t=self.now(), u=0.0, sol_y=False, sol_z=False, armed=False,
+                tripped=False, reason="service stopping"))
         finally:
             self.hw.close()
 

@@ -293,6 +293,11 @@ class SimulatorService(Service):
     def safe_state(self) -> None:
         with self._lock:
             self.guard.disarm("service stopping")
+            out = self.guard.output(self._t)
+            final = ActuatorState(source=self.instance, seq=self._seq, t=self._t, u=out.u, sol_y=out.sol_y,
+                                  sol_z=out.sol_z, armed=out.armed, tripped=out.tripped, reason=out.reason)
+        # The last word on the actuator key is the safe state (not the last armed one).
+        self.publish(self.keys.actuator_state, final)
 
 
 def main(argv: list[str] | None = None) -> int:
