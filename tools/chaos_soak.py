@@ -77,6 +77,7 @@ class Watch:
     lock: threading.Lock = field(default_factory=threading.Lock)
     states: list[tuple[float, str, float, bool, bool, float]] = field(default_factory=list)  # wall, src, t, armed, tripped, u
     last_command_t: float = -1e9
+    last_command_wall: float = -1e9
     unsafe: list[tuple[float, float]] = field(default_factory=list)  # (sample t, command age) of unsafe states
 
     def on_state(self, sample) -> None:
@@ -101,6 +102,7 @@ class Watch:
         except ValueError:
             return
         with self.lock:
+            self.last_command_wall = time.monotonic()
             if cmd.t > self.last_command_t or cmd.t < self.last_command_t - 1.0:
                 self.last_command_t = cmd.t
 
@@ -259,8 +261,11 @@ class Soak:
             # The command path was cut: the actuator must be safe within the guard's budget. (A killed
             # simulator is the actuator side itself: its outputs end with it.)
             time.sleep(0.5)
-            to_safe = self.watch.safe_or_tracking_after(wall)
-            note["to_safe_s"] = None if to_safe is None else round(to_safe, 3)
+            if kind == "hub-restart" and self.watch.last_command_wall > time.monotonic() - 0.2:
+                note["tracking"] = True  # the services' own links carried the loop through
+            else:
+                to_safe = self.watch.safe_or_tracking_after(wall)
+                note["to_safe_s"] = None if to_safe is None else round(to_safe, 3)
         return note
 
     def disk_full(self) -> dict:
@@ -273,13 +278,18 @@ class Soak:
             return {"skipped": "mount failed"}
         try:
             self.cmd("recorder", "stop")
-            path = mnt / "rec"
+
+            def aborts() -> int:
+                st = self.status("recorder")
+                return sum(v for k, v in st.counters.items() if k.startswith("recording_aborted")) if st else -1
+
+            before = aborts()
+            path = mnt / f"rec{len(self.faults)}"
             self.cmd("recorder", "start", {"path": str(path), "streams": ["sensor_raw", "actuator_state"]})
             deadline = time.monotonic() + 30.0
             aborted = False
             while time.monotonic() < deadline and not aborted:
-                st = self.status("recorder")
-                aborted = bool(st and any(k.startswith("recording_aborted") for k in st.counters))
+                aborted = aborts() > before
                 time.sleep(0.3)
             stop = self.cmd("recorder", "stop")
             consistent = self.consistent(path)

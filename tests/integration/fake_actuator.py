@@ -27,6 +27,7 @@ class FakeActuator:
         self.hung: list = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self.paused = threading.Event()  # set: the stream holds (the test publishes the next sample itself)
         self._entities = [
             session.declare_subscriber(keys.actuator_command, self._on_command),
             session.declare_queryable(keys.command("actuator", "arm"), self._on_arm),
@@ -79,7 +80,8 @@ class FakeActuator:
         next_t = time.perf_counter()
         while not self._stop.is_set():
             try:
-                self.sample()
+                if not self.paused.is_set():
+                    self.sample()
             except Exception:  # the test's session closed under the thread: nothing left to drive
                 return
             next_t += DT

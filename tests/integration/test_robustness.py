@@ -115,12 +115,14 @@ def test_one_wild_seq_a_foreign_trip_and_a_position_spike_do_not_end_or_wreck_a_
             assert cmd(rig, "run", profile="step-0.05", mode="reference").ok  # 1 s at ref 0, then 0.05 m/s
             cmds = act.wait_commands(lambda cs: len(cs) > 100, 10.0)
             # A spike of x + 0.5 m while the reference is 0: answered with the held output.
+            act.paused.set()
+            time.sleep(0.05)
             k = act.now()
-            act.x = 0.0
-            act.sample(seq=k + 1, x=0.5)
-            act.wait_commands(lambda cs: any(c.reply_to == k + 1 for c in cs), 5.0)
-            spike = [c for c in act.answered() if c.reply_to == k + 1]
-            before = [c for c in act.answered() if c.reply_to < k + 1]
+            act.sample(x=0.5)  # the next sample of the stream, 0.5 m away
+            act.paused.clear()
+            act.wait_commands(lambda cs: any(c.reply_to == k for c in cs), 5.0)
+            spike = [c for c in act.answered() if c.reply_to == k]
+            before = [c for c in act.answered() if c.reply_to < k]
             assert spike and spike[0].u == before[-1].u and abs(spike[0].u) < 0.1
             # One sample with seq = 2**62: the real stream after it is answered at once.
             act.sample(seq=2**62)
