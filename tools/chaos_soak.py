@@ -11,7 +11,10 @@ detector, recorder) on loopback, keeps a profile running, and every
 After each fault it checks that the actuator is tracking or in its safe state
 within the guard's budget, that every service answers its status within 1 s,
 and samples threads and RSS of every service. At the end it verifies every
-recording made (manifest counts == rows on disk) and prints the figures:
+recording made (manifest counts == rows on disk) and prints the figures
+("unsafe": samples whose own ``applied_*`` record shows the guard applying one
+non-zero command, not renewed, for longer than its budget; commands computed
+from a sample older than the budget are counted apart as late):
 faults injected, unsafe intervals, longest time to the safe state, wedged
 services, and per-service thread and RSS curves.
 
@@ -78,7 +81,10 @@ class Watch:
     states: list[tuple[float, str, float, bool, bool, float]] = field(default_factory=list)  # wall, src, t, armed, tripped, u
     last_command_t: float = -1e9
     last_command_wall: float = -1e9
-    unsafe: list[tuple[float, float]] = field(default_factory=list)  # (sample t, command age) of unsafe states
+    stale_commands: int = 0
+    max_command_age_s: float = 0.0
+    _held: tuple[int, float] | None = None  # (reply_to, first sample t) of the command being applied
+    unsafe: list[tuple[float, float]] = field(default_factory=list)  # (sample t, command age) of unsafe samples
 
     def on_state(self, sample) -> None:
         try:
@@ -86,15 +92,31 @@ class Watch:
         except ValueError:
             return
         with self.lock:
-            if st.t < self.last_command_t - 1.0:  # the simulator restarted: its clock starts again
-                self.last_command_t = -1e9
-            age = st.t - self.last_command_t
-            # Unsafe: the guard applies a non-zero output with no fresh command for longer than its budget
-            # (plus one state period and a sample of slack for the order of arrival).
-            if st.armed and not st.tripped and st.u != 0.0 and age > GUARD_TIMEOUT_S + 0.012:
-                self.unsafe.append((st.t, age))
             self.states.append((time.monotonic(), st.source, st.t, st.armed, st.tripped, st.u))
             del self.states[:-20000]
+
+    def on_sample(self, sample) -> None:
+        """The actuator's own record (SensorSample.applied_*): which command it applied, how old it was."""
+        try:
+            s = decode_strict(SensorSample, sample.payload.to_bytes())
+        except ValueError:
+            return
+        if s.source != "simulator":
+            return
+        with self.lock:
+            if s.applied_reply_to is None or not s.armed or s.tripped or s.applied_u == 0.0:
+                self._held = None
+                return
+            age = (s.seq - 1 - s.applied_reply_to) * s.dt  # the step before sample seq applied that command
+            if age > GUARD_TIMEOUT_S + s.dt + 1e-9:  # late: computed from a sample older than the budget
+                self.stale_commands += 1
+                self.max_command_age_s = max(self.max_command_age_s, age)
+            if self._held is None or self._held[0] != s.applied_reply_to or s.t < self._held[1]:
+                self._held = (s.applied_reply_to, s.t)
+            # Unsafe: the guard keeps applying one command, not renewed, for longer than its budget.
+            elif s.t - self._held[1] > GUARD_TIMEOUT_S + s.dt + 1e-9:
+                self.unsafe.append((s.t, s.t - self._held[1]))
+                del self.unsafe[1000:]
 
     def on_command(self, sample) -> None:
         try:
@@ -138,7 +160,8 @@ class Soak:
 
         self.session = zenoh.open(to_zenoh_config(hub_settings(ZenohSettings(rig=self.rig.rig), self.endpoint)))
         self.entities = [self.session.declare_subscriber(self.rig.actuator_state, self.watch.on_state),
-                         self.session.declare_subscriber(self.rig.actuator_command, self.watch.on_command)]
+                         self.session.declare_subscriber(self.rig.actuator_command, self.watch.on_command),
+                         self.session.declare_subscriber(self.rig.sensor_raw, self.watch.on_sample)]
 
     def close_hub(self) -> None:
         for e in self.entities:
@@ -376,6 +399,8 @@ class Soak:
             "faults_by_kind": {k: sum(f["fault"] == k for f in self.faults) for k in FAULTS},
             "unsafe_intervals": len(self.watch.unsafe),
             "unsafe_examples": self.watch.unsafe[:5],
+            "late_commands_applied": self.watch.stale_commands,
+            "max_applied_command_age_s": round(self.watch.max_command_age_s, 3),
             "max_time_to_safe_s": max(safe) if safe else None,
             "never_safe_after_fault": len(never_safe),
             "wedged_services": self.wedged,
