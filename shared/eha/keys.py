@@ -33,7 +33,8 @@ _SEGMENT = re.compile(r"^[A-Za-z0-9_\-]+$")
 DEFAULT_HUB = "tcp/127.0.0.1:7447"
 
 #: The services that may run; their names appear in liveliness and status keys.
-SERVICES = ("simulator", "io-bridge", "controller", "denoiser", "fault-detector", "tuner", "recorder", "foxglove")
+SERVICES = ("simulator", "io-bridge", "controller", "denoiser", "fault-detector", "tuner", "recorder", "foxglove",
+            "dashboard")
 
 
 def validate_segment(value: str, what: str = "segment") -> str:

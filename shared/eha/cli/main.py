@@ -78,6 +78,9 @@ app.command("foxglove")(foxglove_cmd.foxglove)
 app.add_typer(tune_cmd.app, name="tune")
 from eha.cli import secure_cmd  # noqa: E402
 app.add_typer(secure_cmd.app, name="secure")
+from eha.cli import dashboard_cmd  # noqa: E402
+app.command()(dashboard_cmd.dashboard)
+app.command()(dashboard_cmd.watch)
 
 
 def _placeholders(command) -> None:

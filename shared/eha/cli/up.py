@@ -36,6 +36,7 @@ SERVICE_MODULES = {
     "tuner": "eha.services.tuner.service",
     "io-bridge": "eha.services.io_bridge.service",
     "foxglove": "eha.services.foxglove.service",
+    "dashboard": "eha.services.dashboard.service",
 }
 #: What `eha up` starts by default, in start order (the tuner is started on demand).
 UP_SERVICES = ("simulator", "denoiser", "fault-detector", "controller", "recorder")
@@ -337,6 +338,8 @@ def up(
     rt: int = typer.Option(None, min=1, max=99, help="run the services with this SCHED_FIFO priority (root)"),
     secure: bool = typer.Option(False, "--secure", help="TLS, a password per role and access control, with "
                                                         "keys generated for this run (docs/security.md)"),
+    dashboard: bool = typer.Option(False, "--dashboard", help="also start the read-only web dashboard"),
+    dashboard_listen: str = typer.Option("127.0.0.1:8050", help="HOST:PORT of the dashboard page"),
 ) -> None:
     """Start the services on this machine over Zenoh, run a profile on the simulated rig, summarise."""
     import zenoh
@@ -360,6 +363,8 @@ def up(
     fault_at = next((when for when, verb, _ in schedule if verb == "fault"), None)
     names = [s.strip() for s in services.split(",") if s.strip()] or [
         n for n in UP_SERVICES if n in available_services()]
+    if dashboard and "dashboard" not in names:
+        names.append("dashboard")
     unknown = [n for n in names if n not in available_services()]
     if unknown:
         fail(f"unknown services {unknown}; available: {available_services()}", code=2)
@@ -393,6 +398,7 @@ def up(
     extra = {
         "simulator": ["--set", f"timing={timing}", "--set", f"rate_hz={rate}", "--set", f"seed={seed}",
                       "--set", f"plant_model={plant}", "--set", f"truth_seed={plant_seed}"],
+        "dashboard": ["--set", f"http={dashboard_listen}"],
     }
     procs: dict[str, subprocess.Popen] = {}
     trace = Trace(fault_at=fault_at)
@@ -431,6 +437,8 @@ def up(
             if time.monotonic() > deadline:
                 fail(f"services not up after {start_timeout:g} s: missing {sorted(set(names) - set(alive))}")
             time.sleep(0.3)
+        if "dashboard" in names:
+            typer.echo(f"dashboard: http://{dashboard_listen}/")
         sub = hub.declare_subscriber(key, on_status)
         if load:
             typer.echo(request(hub, tgt.keys.command("sim", "load"), {"mass": load}).message)

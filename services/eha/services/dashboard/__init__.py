@@ -1,0 +1,1 @@
+"""The dashboard service: a live web page of the rig (read-only unless started with --operator)."""

@@ -1,0 +1,3 @@
+from eha.services.dashboard.service import main
+
+raise SystemExit(main())
