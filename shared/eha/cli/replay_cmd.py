@@ -29,6 +29,8 @@ def replay(
                               "(lossless: the publishers block while a consumer's queue is full)"),
     streams: Optional[list[str]] = typer.Option(
         None, "--streams", "-s", help="streams to publish, comma-separated or repeated; default every recorded one"),
+    start: Optional[float] = typer.Option(None, "--from", help="first sample time to publish [s]"),
+    end: Optional[float] = typer.Option(None, "--to", help="last sample time to publish [s]"),
 ) -> None:
     """Publish a recording on the rig's keys (source 'replay:<recorded source>'), in sample-time order."""
     from eha.client import Unreachable, open_client
@@ -53,7 +55,9 @@ def replay(
 
     try:
         with open_client(tgt.zenoh()) as session:
-            result = run_replay(session, tgt.keys, iter_messages(recording, wanted), pace, progress=progress)
+            messages = ((n, m) for n, m in iter_messages(recording, wanted)
+                        if (start is None or m.t >= start) and (end is None or m.t <= end))
+            result = run_replay(session, tgt.keys, messages, pace, progress=progress)
     except Unreachable as exc:
         fail(str(exc))
     for name, n in result.published.items():
