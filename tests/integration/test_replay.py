@@ -47,11 +47,13 @@ def test_replay_at_max_speed_reproduces_the_live_detections(rig, tmp_path):
     rig.start("simulator", "timing=lockstep", "seed=4", "lockstep_timeout_s=30")
     try:
         assert request(rig.session, rig.keys.command("sim", "load"), {"mass": 163.0}).ok
-        assert request(rig.session, rig.keys.command("sim", "fault"),
-                       {"kind": "leakage", "lpm": 7.0, "dp_pa": 3e6}).ok
         run = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump*2"}, timeout=5.0)
         assert run.ok, run.message
-        # The shortest run that detects: the first full 10 s window, plus one more block.
+        # Healthy until the estimate is ready, then 7 L/min at 3 MPa; the shortest run that detects
+        # ends one block after the first detection.
+        dof.wait_for(lambda xs: sum("leak_lpm" in m.indicators for m in xs) >= 2, 120.0)
+        assert request(rig.session, rig.keys.command("sim", "fault"),
+                       {"kind": "leakage", "lpm": 7.0, "dp_pa": 3e6}).ok
         live = dof.wait_for(lambda xs: any(m.detected for m in xs) and xs[-1].t >= min(
             m.t for m in xs if m.detected) + 0.5, 120.0)
         live_counters = counters(rig, "fault-detector")
@@ -60,25 +62,36 @@ def test_replay_at_max_speed_reproduces_the_live_detections(rig, tmp_path):
         dof.close()
         rig.stop("recorder")  # SIGTERM closes the recording
     stop_processes([rig.procs.pop(n) for n in ("controller", "simulator", "fault-detector")])
-    assert live_counters.get("sequence_gaps", 0) == 0, (live_counters, [(m.t, m.window_t0) for m in live])  # the live detector saw every sample
     manifest = read_mcap_manifest(path)
     assert manifest.complete
     recorded = {n: [m for s, m in iter_messages(path, [n])] for n in manifest.streams}
-    seq = np.array([m.seq for m in recorded["sensor_raw"]])
-    assert seq[0] == 0 and (np.diff(seq) == 1).all(), "the recording holds every sample from the first"
-    assert recorded["fault_dof"][0].window_t0 == recorded["sensor_raw"][0].t
+    # Under load the transport may lose samples on the way to the live detector (the simulator
+    # publishes with congestion control DROP); each hole restarts its estimate, and a status of a
+    # restarted estimate has a window shorter than window_s starting at the first sample after the
+    # hole. The replay starts there: the fresh detector then gets the samples the live one had.
+    short = [m.window_t0 for m in recorded["fault_dof"] if m.window_t1 - m.window_t0 < 10.0 - 1e-9]
+    t_start = max(short)
+    assert t_start in {m.t for m in recorded["sensor_raw"]}
+    seq = np.array([m.seq for m in recorded["sensor_raw"] if m.t >= t_start])
+    holes = int((np.diff(seq) != 1).sum())
+    if holes:
+        # The same DROP loses samples to the recorder at times: then the live detector's inputs
+        # are not all in the recording and there is nothing to compare against (seen at load 40).
+        pytest.skip(f"the recorder lost samples upstream in {holes} places since {t_start} s "
+                    "(transport congestion control DROP under load): the live inputs are not all recorded")
+    print(f"live detector: {live_counters.get('sequence_gaps', 0)} sequence gaps, last restart at {t_start} s")
 
     replayed = other.collect(other.keys.fault_dof, FaultStatus)
     try:
         other.wait_alive("fault-detector", other.procs["fault-detector"])
         t0 = time.perf_counter()
-        result = CliRunner().invoke(app, other.cli_args() + ["replay", str(path), "--speed", "max",
-                                                            "--streams", ",".join(INPUTS)])
+        result = CliRunner().invoke(app, other.cli_args() + ["replay", str(path), "--speed", "max", "--from",
+                                                            repr(t_start), "--streams", ",".join(INPUTS)])
         wall = time.perf_counter() - t0
         assert result.exit_code == 0, result.output
         last_t = recorded["sensor_raw"][-1].t
         # Every live status whose block ended within the recording must come back.
-        expected = [m for m in recorded["fault_dof"] if m.t <= last_t - 0.05]
+        expected = [m for m in recorded["fault_dof"] if t_start <= m.window_t0 and m.t <= last_t - 0.05]
         got = replayed.wait_for(lambda xs: len(xs) >= len(expected), 60.0)
         c = counters(other, "fault-detector")
     finally:
@@ -86,10 +99,11 @@ def test_replay_at_max_speed_reproduces_the_live_detections(rig, tmp_path):
         stop_processes([rig.procs.pop("replay-target")])
     # Nothing lost at --speed max: the detector received every replayed message, without a hole.
     for name in INPUTS:
-        assert c[f"received:{getattr(other.keys, name)}"] == len(recorded[name]), (name, c)
+        replayed_n = sum(m.t >= t_start for m in recorded[name])
+        assert c[f"received:{getattr(other.keys, name)}"] == replayed_n, (name, c)
     assert c.get("sequence_gaps", 0) == 0
     assert any(m.detected and m.fault_type == "internal_leakage" for m in expected)
-    strip = {"source"}
+    strip = {"source", "seq"}  # the fresh detector numbers its statuses from 1
     assert [m.model_dump(exclude=strip) for m in got[:len(expected)]] == [m.model_dump(exclude=strip) for m in expected]
-    span = last_t - recorded["sensor_raw"][0].t
+    span = last_t - t_start
     print(f"replayed {span:.1f} s of samples in {wall:.1f} s wall ({span / wall:.1f}x)")
