@@ -112,3 +112,27 @@ def test_cpu_affinity_is_applied_to_the_process():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == f"[{cpu}]"
+
+
+def test_scoped_overrides_apply_to_the_named_service_only():
+    from eha.services.simulator.service import SimulatorSettings
+
+    overrides = ["simulator:rate_hz=500", "zenoh.connect=[\"tcp/127.0.0.1:7999\"]"]
+    sim = load_settings(SimulatorSettings, None, overrides, service="simulator")
+    assert sim.rate_hz == 500.0 and sim.zenoh.connect == ["tcp/127.0.0.1:7999"]
+    other = load_settings(ServiceSettings, None, overrides, service="controller")  # rate_hz is not its key
+    assert other.zenoh.connect == ["tcp/127.0.0.1:7999"]
+    with pytest.raises(ValueError, match="no such service"):
+        load_settings(SimulatorSettings, None, ["simulatr:rate_hz=500"], service="simulator")
+
+
+def test_process_table_names_the_composed_services_and_configures_none(tmp_path):
+    from eha.settings import process_services
+
+    f = tmp_path / "rig.toml"
+    f.write_text('[process]\nservices = ["simulator", "controller"]\n[zenoh]\nrig = "r1"\n')
+    assert process_services(f) == ["simulator", "controller"]
+    assert load_settings(ServiceSettings, f, service="controller").zenoh.rig == "r1"
+    f.write_text('[process]\nservices = ["simulator", "controler"]\n')
+    with pytest.raises(ValueError, match="no such service"):
+        process_services(f)

@@ -28,12 +28,16 @@ from pydantic import ValidationError
 
 from . import __version__
 from .codec import Decoder, decode_strict, encode
+from .hops import HopTrace
 from .keys import Keys
 from .messages import Ack, Message, Request, ServiceStatus
 from .sanity import REQUEST_PAYLOAD_LIMIT, SAMPLE_PAYLOAD_LIMIT
 from .settings import ServiceSettings
 
 M = TypeVar("M", bound=Message)
+#: (hop stamped at arrival, hop stamped once decoded, the sample seq a message belongs to)
+#: — what :meth:`Service.subscribe` records in the hop trace (:mod:`eha.hops`)
+HopMarks = tuple[str, str, Callable[[Any], "int | None"]]
 log = logging.getLogger(__name__)
 #: How long a starting service waits for an answer to "is this instance already alive?".
 DOUBLE_START_CHECK_S = 1.0
@@ -49,6 +53,8 @@ class Service:
     """Base class of every eha service process."""
 
     name = "service"
+    #: Loop hops this service stamps when ``hop_trace_dir`` is set (see :mod:`eha.hops`).
+    loop_hops: tuple[str, ...] = ()
 
     def __init__(self, settings: ServiceSettings, session: Any) -> None:
         self.settings = settings
@@ -66,19 +72,30 @@ class Service:
         # Set once the outputs are safe: from then on samples still in flight are not handled
         # and nothing is published (the session is about to close under them).
         self._closed = False
+        self.hops = HopTrace(self.loop_hops) if settings.hop_trace_dir and self.loop_hops else None
 
     # -- plumbing ------------------------------------------------------------
     def count(self, event: str, n: int = 1) -> None:
         with self._events_lock:
             self.events[event] += n
 
-    def dispatch(self, key: str, model: type[M], handler: Callable[[M], None], payload: bytes) -> None:
-        """Decode ``payload`` and call ``handler``; bad payloads and handler errors are counted, never raised."""
+    def dispatch(self, key: str, model: type[M], handler: Callable[[M], None], payload: bytes,
+                 hops: HopMarks | None = None, stamps: tuple[tuple[str, int], ...] = ()) -> None:
+        """Decode ``payload`` and call ``handler``; bad payloads and handler errors are counted, never raised.
+
+        With ``hops`` (and a hop trace), ``stamps`` taken before decoding and the decoded hop are recorded.
+        """
         if self._closed:
             return
         message = self.decoder.decode(key, model, payload)
         if message is None:
             return
+        if hops is not None and self.hops is not None:
+            seq = hops[2](message)
+            if seq is not None:
+                for hop, ns in stamps:
+                    self.hops.mark(hop, seq, ns)
+                self.hops.mark(hops[1], seq)
         try:
             handler(message)
         except Exception:
@@ -101,46 +118,60 @@ class Service:
         self.count(f"oversize:{key}")
         return True
 
-    def subscribe(self, key: str, model: type[M], handler: Callable[[M], None]) -> None:
-        """Subscribe ``key``; ``handler`` receives only decoded, validated messages."""
+    def subscribe(self, key: str, model: type[M], handler: Callable[[M], None],
+                  hops: HopMarks | None = None) -> None:
+        """Subscribe ``key``; ``handler`` receives only decoded, validated messages.
+
+        With ``hops`` (and a hop trace), the arrival and the decoded message are stamped.
+        """
 
         def on_sample(sample: Any) -> None:
+            arrived = time.perf_counter_ns()
             if not self.oversize(key, sample.payload):
-                self.dispatch(key, model, handler, sample.payload.to_bytes())
+                self.dispatch(key, model, handler, sample.payload.to_bytes(), hops,
+                              ((hops[0], arrived),) if hops is not None else ())
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
-    def subscribe_latest(self, key: str, model: type[M], handler: Callable[[M], None]) -> None:
+    def subscribe_latest(self, key: str, model: type[M], handler: Callable[[M], None],
+                         hops: HopMarks | None = None) -> None:
         """Like :meth:`subscribe`, for loops that must act on the present rather than a backlog.
 
-        The handler runs inline in the transport callback (no thread hand-off on
-        the latency path). If a sample arrives while the handler is still busy
-        with an earlier one (Zenoh may call back from more than one thread), it
-        waits in a one-slot mailbox; a newer arrival replaces it, counted as
-        ``superseded:<key>``, and the busy thread handles the newest one next.
+        The transport callback only files the payload in a one-slot mailbox
+        (microseconds); a worker thread of this subscription decodes and handles
+        it. A sample that arrives while the worker is still busy replaces the
+        waiting one, counted as ``superseded:<key>``. Without the hand-off a slow
+        handler would hold Zenoh's delivery thread, and Zenoh queues samples for
+        a busy callback without bound: in one process (composition, where local
+        delivery is serial) the loop then ran on samples hundreds of
+        milliseconds old (``tools/bench/bench_zenoh_loop.py``, docs/architecture.md).
         """
-        slot: list[bytes] = []
-        slot_lock = threading.Lock()
-        busy = threading.Lock()
+        slot: list[tuple[bytes, int]] = []
+        ready = threading.Condition()
 
         def on_sample(sample: Any) -> None:
+            arrived = time.perf_counter_ns()
             if self.oversize(key, sample.payload):
                 return
-            with slot_lock:
+            payload = sample.payload.to_bytes()
+            with ready:
                 if slot:
                     self.count(f"superseded:{key}")
-                slot[:] = [sample.payload.to_bytes()]
-            while slot and busy.acquire(blocking=False):
-                try:
-                    while True:
-                        with slot_lock:
-                            if not slot:
-                                break
-                            payload = slot.pop()
-                        self.dispatch(key, model, handler, payload)
-                finally:
-                    busy.release()
+                slot[:] = [(payload, arrived)]
+                ready.notify()
 
+        def work() -> None:
+            while not self.stop_event.is_set():
+                with ready:
+                    if not slot:
+                        ready.wait(0.2)
+                    if not slot:
+                        continue
+                    payload, arrived = slot.pop()
+                stamps = ((hops[0], arrived), ("woken", time.perf_counter_ns())) if hops is not None else ()
+                self.dispatch(key, model, handler, payload, hops, stamps)
+
+        self.start_worker(work, f"latest:{key}")
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
     def start_worker(self, target: Callable[[], None], role: str) -> threading.Thread:
@@ -266,6 +297,8 @@ class Service:
         try:
             self.safe_state()
         finally:
+            if self.hops is not None and self.settings.hop_trace_dir is not None:
+                self.hops.save(self.settings.hop_trace_dir / f"{self.instance}.npz")
             self._closed = True
             for entity in reversed(self._declared):
                 try:
@@ -300,52 +333,154 @@ def apply_scheduling(settings: ServiceSettings) -> None:
             log.warning("cannot set SCHED_FIFO priority %d: %s", settings.realtime_priority, exc)
 
 
-def run_service(service_cls: type[Service], settings: ServiceSettings) -> int:
-    """Open the Zenoh session, run ``service_cls`` until SIGINT/SIGTERM, shut down cleanly."""
+class ServiceHost:
+    """Several services in one process, sharing one Zenoh session (composition).
+
+    Each service is built, set up and run exactly as in a process of its own:
+    its :meth:`Service.run` gets a thread, its subscriptions their Zenoh
+    callbacks. Zenoh delivers a sample published in this session to this
+    session's subscribers locally (no socket, no copy through the hub) and to
+    every other subscriber on the network as usual, so the recorder, the
+    detector and outside tools still see every message. Local delivery runs on
+    Zenoh's threads, never inside the publisher's ``put``: a component that
+    hangs in its callback cannot stop the actuator side's own loop thread, whose
+    guard then trips on its timeout as it would across processes.
+    """
+
+    def __init__(self, specs: list[tuple[type[Service], ServiceSettings]], session: Any) -> None:
+        self.services = [cls(settings, session) for cls, settings in specs]
+        self._threads: list[threading.Thread] = []
+        self.stop_event = threading.Event()
+
+    def start(self) -> None:
+        for service in self.services:
+            service.start()
+
+    def _run(self, service: Service) -> None:
+        try:
+            service.run()
+        except Exception:
+            log.exception("%s: run failed; stopping the process", service.instance)
+        finally:
+            # One component ending ends the process, as a process of its own would end.
+            self.stop_event.set()
+
+    def run(self) -> None:
+        """Run every service's loop in its own thread until :meth:`stop` or one of them ends."""
+        for service in self.services:
+            thread = threading.Thread(target=self._run, args=(service,), name=f"{service.name}:run", daemon=True)
+            self._threads.append(thread)
+            thread.start()
+        self.stop_event.wait()
+        self.stop()
+        for thread in self._threads:
+            thread.join(timeout=5.0)
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        for service in self.services:
+            service.stop_event.set()
+
+    def close(self) -> None:
+        """Close in reverse start order; every service reaches its safe state even if another fails."""
+        self.stop()
+        errors = []
+        for service in reversed(self.services):
+            try:
+                service.close()
+            except Exception as exc:
+                log.exception("%s: close failed", service.instance)
+                errors.append(exc)
+        if errors:
+            raise errors[0]
+
+
+#: Switch interval of every service process [s] (see :func:`run_services`; docs/architecture.md).
+GIL_SWITCH_INTERVAL_S = 2.5e-4
+
+
+def _one_process_settings(specs: list[tuple[type[Service], ServiceSettings]]) -> ServiceSettings:
+    """The settings that belong to the process rather than a service must agree across its services."""
+    first = specs[0][1]
+    for cls, settings in specs[1:]:
+        for name in ("zenoh", "realtime_priority", "cpu_affinity"):
+            if getattr(settings, name) != getattr(first, name):
+                raise ValueError(f"{name} of {cls.name} differs from that of {specs[0][0].name}: "
+                                 "services in one process share one session and one scheduling")
+    return first
+
+
+def _with_role(settings: ServiceSettings, role: str) -> ServiceSettings:
+    """A secure service authenticates as its role unless told otherwise (eha.security.ROLES)."""
+    from .zenoh_config import SecuritySettings
+
+    security = SecuritySettings(**{**settings.zenoh.security.model_dump(exclude={"password_file"}), "user": role})
+    return settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"security": security})})
+
+
+def run_services(specs: list[tuple[type[Service], ServiceSettings]]) -> int:
+    """Open one Zenoh session, run the services until SIGINT/SIGTERM, shut down cleanly."""
+    import sys
+
     import zenoh
 
     from .zenoh_config import to_zenoh_config
 
-    configure_logging(settings.log_level)
-    apply_scheduling(settings)
-    if settings.zenoh.security.enabled and settings.zenoh.security.user is None:
+    process = _one_process_settings(specs)
+    configure_logging(min((s.log_level for _, s in specs), key=lambda level: logging.getLevelName(level)))
+    apply_scheduling(process)
+    # A thread that wants the interpreter waits up to the switch interval for the one holding it
+    # (5 ms by default: five periods at 1 kHz). Loop threads, Zenoh's delivery threads and the
+    # hand-off of subscribe_latest pass the interpreter to each other every period.
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    names = "+".join(cls.name for cls, _ in specs)
+    if process.zenoh.security.enabled and process.zenoh.security.user is None:
         from .security import SERVICE_ROLES
-        from .zenoh_config import SecuritySettings
 
-        # A service authenticates as its role unless told otherwise (eha.security.ROLES).
-        security = SecuritySettings(**{**settings.zenoh.security.model_dump(exclude={"password_file"}),
-                                       "user": SERVICE_ROLES[service_cls.name]})
-        settings = settings.model_copy(update={"zenoh": settings.zenoh.model_copy(update={"security": security})})
-    with zenoh.open(to_zenoh_config(settings.zenoh)) as session:
-        if settings.zenoh.security.enabled:
+        roles = {SERVICE_ROLES[cls.name] for cls, _ in specs}
+        if len(roles) > 1:
+            # One session authenticates once: services of different roles cannot share it unnamed.
+            log.error("%s: one session has one role; these services have %s: set zenoh.security.user",
+                      names, ", ".join(sorted(roles)))
+            return 2
+        specs = [(cls, _with_role(settings, SERVICE_ROLES[cls.name]))
+                 for cls, settings in specs]
+        process = specs[0][1]
+    with zenoh.open(to_zenoh_config(process.zenoh)) as session:
+        if process.zenoh.security.enabled:
             from .security import InsecureConfig, require_secure_hub
 
             try:
-                if settings.zenoh.mode != "client":
+                if process.zenoh.mode != "client":
                     raise InsecureConfig("a secure service joins the hub as a client (the hub is `eha hub`)")
-                require_secure_hub(session, settings.zenoh.rig)
+                require_secure_hub(session, process.zenoh.rig)
             except InsecureConfig as exc:
-                log.error("%s refuses to start secure: %s", service_cls.name, exc)
+                log.error("%s refuses to start secure: %s", names, exc)
                 return 3
-        service = service_cls(settings, session)
+        host = ServiceHost(specs, session)
 
         def on_signal(signum: int, _frame: Any) -> None:
-            log.info("%s: signal %d, stopping", service.instance, signum)
-            service.stop_event.set()
+            log.info("%s: signal %d, stopping", names, signum)
+            host.stop()
 
         previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             try:
-                service.start()
+                host.start()
             except AlreadyRunning as exc:
                 log.error("%s", exc)
                 return ALREADY_RUNNING_EXIT
-            service.run()
+            host.run()
         finally:
-            service.close()
+            host.close()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
     return 0
+
+
+def run_service(service_cls: type[Service], settings: ServiceSettings) -> int:
+    """Open the Zenoh session, run ``service_cls`` until SIGINT/SIGTERM, shut down cleanly."""
+    return run_services([(service_cls, settings)])
 
 
 def service_main(service_cls: type[Service], settings_cls: type[ServiceSettings], argv: list[str] | None = None) -> int:
@@ -354,17 +489,30 @@ def service_main(service_cls: type[Service], settings_cls: type[ServiceSettings]
     ``python -m eha.services.<name>`` and ``eha run <name>`` both end here.
     Invalid settings exit with status 2 and the validation message.
     """
+    return compose_main([(service_cls, settings_cls)], argv)
+
+
+def compose_main(classes: list[tuple[type[Service], type[ServiceSettings]]], argv: list[str] | None = None) -> int:
+    """Command-line entry of one process running ``classes`` (``eha run simulator+controller``).
+
+    Every service reads the same options; ``--set NAME:key=value`` and a
+    ``[services.NAME]`` table of the config file apply to service NAME only.
+    """
     import argparse
+    import json
     from pathlib import Path
 
     from pydantic import ValidationError
 
     from .settings import load_settings
 
-    parser = argparse.ArgumentParser(prog=f"eha run {service_cls.name}", description=service_cls.__doc__)
+    names = "+".join(cls.name for cls, _ in classes)
+    parser = argparse.ArgumentParser(prog=f"eha run {names}", description=classes[0][0].__doc__ if len(classes) == 1
+                                     else f"{names} in one process, sharing one Zenoh session")
     parser.add_argument("--config", type=Path, help="TOML settings file")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override one setting, e.g. --set zenoh.rig=bench2 (repeatable)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="[SERVICE:]KEY=VALUE",
+                        help="override one setting, e.g. --set zenoh.rig=bench2 or --set simulator:rate_hz=500 "
+                             "(repeatable)")
     parser.add_argument("--rig", help="rig name (zenoh.rig)")
     parser.add_argument("--connect", action="append", help="endpoint to connect to (repeatable)")
     parser.add_argument("--listen", action="append", help="endpoint to listen on (repeatable)")
@@ -377,12 +525,17 @@ def service_main(service_cls: type[Service], settings_cls: type[ServiceSettings]
         overrides.append(f"zenoh.mode={args.mode}")
     for name in ("connect", "listen"):
         if getattr(args, name):
-            import json
-
             overrides.append(f"zenoh.{name}={json.dumps(getattr(args, name))}")
+    specs = []
+    for service_cls, settings_cls in classes:
+        try:
+            specs.append((service_cls, load_settings(settings_cls, args.config, overrides, service=service_cls.name)))
+        except (ValidationError, ValueError, OSError) as exc:
+            print(f"invalid settings for {service_cls.name}: {exc}")
+            return 2
     try:
-        settings = load_settings(settings_cls, args.config, overrides, service=service_cls.name)
-    except (ValidationError, ValueError, OSError) as exc:
-        print(f"invalid settings for {service_cls.name}: {exc}")
+        _one_process_settings(specs)
+    except ValueError as exc:
+        print(f"cannot run {names} in one process: {exc}")
         return 2
-    return run_service(service_cls, settings)
+    return run_services(specs)

@@ -39,6 +39,9 @@ class ServiceSettings(BaseSettings):
         description="SCHED_FIFO priority for the whole process (Linux; needs root or CAP_SYS_NICE)",
     )
     cpu_affinity: list[int] | None = Field(default=None, description="CPUs this process may run on")
+    hop_trace_dir: Path | None = Field(
+        default=None, description="record per-hop loop timestamps and write <dir>/<instance>.npz at exit"
+    )
 
     @classmethod
     def settings_customise_sources(
@@ -64,6 +67,17 @@ def parse_override(item: str) -> tuple[list[str], Any]:
     except json.JSONDecodeError:
         value = raw
     return [part for part in key.strip().split(".") if part], value
+
+
+def parse_scoped_override(item: str) -> tuple[str | None, list[str], Any]:
+    """``[service:]a.b=value``: an override for every service, or only for the named one."""
+    scope, sep, rest = item.partition(":")
+    if sep and "=" not in scope and "." not in scope:
+        if scope not in known_services():
+            raise ValueError(f"override {item!r} names no such service {scope!r}; known: "
+                             f"{', '.join(sorted(known_services()))}")
+        return (scope, *parse_override(rest))
+    return (None, *parse_override(item))
 
 
 def _merge(base: dict[str, Any], path: list[str], value: Any) -> None:
@@ -94,8 +108,23 @@ def known_services() -> set[str]:
     return {m.name.replace("_", "-") for m in pkgutil.iter_modules(eha.services.__path__) if m.ispkg}
 
 
+def process_services(config_file: Path) -> list[str]:
+    """The services a deploy file composes into one process: ``[process] services = [...]``."""
+    with open(config_file, "rb") as fh:
+        process = tomllib.load(fh).get("process", {})
+    names = process.get("services", []) if isinstance(process, dict) else None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"{config_file}: [process] services must be a list of service names")
+    unknown = sorted(set(names) - known_services())
+    if unknown:
+        raise ValueError(f"{config_file}: [process] services names no such service: {', '.join(unknown)}")
+    return names
+
+
 def _service_section(file_data: dict[str, Any], service: str | None) -> dict[str, Any]:
     """Split off ``[services.<name>]``: only the running service's table applies, on top of the file."""
+    # [process] says which services share a process; it configures none of them.
+    file_data.pop("process", None)
     sections = file_data.pop("services", {})
     if not isinstance(sections, dict):
         raise ValueError("[services] must be a table of service names")
@@ -116,7 +145,8 @@ def load_settings(
     The file is the lowest layer above the defaults; the environment overrides
     it; command-line overrides beat both.  One file can serve several services:
     its top-level tables apply to all of them, a ``[services.<name>]`` table
-    only to the service ``service`` (``[services.io-bridge]``, ...).  Every key
+    only to the service ``service`` (``[services.io-bridge]``, ...), and so does an
+    override written ``service:key=value``.  Every key
     that reaches a service is validated (unknown keys are errors), and so are
     the names under ``[services]``.
     """
@@ -126,8 +156,9 @@ def load_settings(
             file_data = _service_section(tomllib.load(fh), service)
     cli_data: dict[str, Any] = {}
     for item in overrides:
-        path, value = parse_override(item)
-        _merge(cli_data, path, value)
+        scope, path, value = parse_scoped_override(item)
+        if scope is None or scope == service:
+            _merge(cli_data, path, value)
     env_only = cls().model_dump(exclude_defaults=True) if file_data else {}
     # Env beats the file: apply the file, then whatever the environment set, then the CLI.
     data = _deep_update(_deep_update(file_data, env_only), cli_data)

@@ -55,11 +55,18 @@ def available_services() -> list[str]:
 
 
 def run(ctx: typer.Context, service: str = typer.Argument(
-        ..., help=f"service to run in this process: {' | '.join(SERVICE_MODULES)}")) -> None:
-    """Run one service in the foreground (e.g. on a second machine); extra options go to the service.
+        "", help=f"service to run in this process ({' | '.join(SERVICE_MODULES)}), or several joined by '+' "
+                 "(simulator+controller); none: the services of the --config file's [process] table")) -> None:
+    """Run one service, or several in one process, in the foreground; extra options go to the service(s).
 
-    Example: ``eha run controller --connect tcp/192.168.1.20:7447 --rig bench``.
+    Examples: ``eha run controller --connect tcp/192.168.1.20:7447 --rig bench``;
+    ``eha run simulator+controller --set simulator:rate_hz=500`` (one process, one Zenoh session);
+    ``eha run --config deploy/local.toml`` with ``[process] services = [...]`` in the file.
     """
+    if not service or "+" in service:
+        from eha.compose import main as compose_main
+
+        raise typer.Exit(compose_main(([service] if service else []) + list(ctx.args)))
     if service not in available_services():
         fail(f"unknown service {service!r}; available: {', '.join(available_services())}", code=2)
     module = importlib.import_module(SERVICE_MODULES[service])
@@ -265,9 +272,11 @@ def parse_fault(spec: str) -> tuple[float, str, dict]:
     raise typer.BadParameter(f"{spec!r}: use T:leakage=LPM, T:bulk-modulus=PA, T:load=KG or T:clear")
 
 
-def _spawn(name: str, args: list[str], log_dir: Path) -> subprocess.Popen:
-    with open(log_dir / f"{name}.log", "wb") as log:  # the child keeps its own descriptor
-        return spawn([sys.executable, "-m", SERVICE_MODULES[name].rsplit(".", 1)[0], *args], stdout=log)
+def _spawn(names: list[str], args: list[str], log_dir: Path) -> subprocess.Popen:
+    """One process running ``names`` (one service, or several composed on one Zenoh session)."""
+    label = "+".join(names)
+    with open(log_dir / f"{label}.log", "wb") as log:  # the child keeps its own descriptor
+        return spawn([sys.executable, "-m", "eha.compose", label, *args], stdout=log)
 
 
 def default_log_dir(rig: str, hub: str) -> Path:
@@ -317,6 +326,15 @@ def _finish_stopping() -> None:
         signal.signal(sig, noted)
 
 
+def process_groups(names: list[str], compose: str) -> list[list[str]]:
+    """Split ``names`` into processes: the ``compose`` layout's services share one, the rest run alone."""
+    from eha.compose import LAYOUTS
+
+    together = [n for n in names if n in LAYOUTS[compose]]
+    groups = [together] if len(together) > 1 else []
+    return groups + [[n] for n in names if len(together) <= 1 or n not in together]
+
+
 def up(
     ctx: typer.Context,
     profile: str = typer.Option("dig-and-dump*5", help="reference profile (NAME or NAME*REPEATS) or a CSV path"),
@@ -340,6 +358,8 @@ def up(
                                                         "keys generated for this run (docs/security.md)"),
     dashboard: bool = typer.Option(False, "--dashboard", help="also start the read-only web dashboard"),
     dashboard_listen: str = typer.Option("127.0.0.1:8050", help="HOST:PORT of the dashboard page"),
+    compose: str = typer.Option("fast-loop", help="fast-loop: simulator and controller in one process (one Zenoh "
+                                "session), the rest alone | none: a process per service | all: one process"),
 ) -> None:
     """Start the services on this machine over Zenoh, run a profile on the simulated rig, summarise."""
     import zenoh
@@ -357,6 +377,8 @@ def up(
         raise typer.BadParameter("controller must be pid, fopid or ftc")
     if plant not in ("design", "truth"):
         raise typer.BadParameter("plant must be design or truth")
+    if compose not in ("fast-loop", "none", "all"):
+        raise typer.BadParameter("compose must be fast-loop, none or all")
     if not fault and not healthy:
         fault = ["30:leakage=7"]
     schedule = sorted(parse_fault(f) for f in fault or [])
@@ -395,11 +417,10 @@ def up(
     common = ["--connect", hub_endpoint, "--rig", tgt.rig]
     if rt is not None:
         common += ["--set", f"realtime_priority={rt}"]
-    extra = {
-        "simulator": ["--set", f"timing={timing}", "--set", f"rate_hz={rate}", "--set", f"seed={seed}",
-                      "--set", f"plant_model={plant}", "--set", f"truth_seed={plant_seed}"],
-        "dashboard": ["--set", f"http={dashboard_listen}"],
-    }
+    # Scoped (simulator:...) so that a process composing several services applies them to the simulator only.
+    common += ["--set", f"simulator:timing={timing}", "--set", f"simulator:rate_hz={rate}",
+               "--set", f"simulator:seed={seed}", "--set", f"simulator:plant_model={plant}",
+               "--set", f"simulator:truth_seed={plant_seed}", "--set", f"dashboard:http={dashboard_listen}"]
     procs: dict[str, subprocess.Popen] = {}
     trace = Trace(fault_at=fault_at)
     decoder = Decoder()
@@ -421,10 +442,12 @@ def up(
     interrupted = False
     previous_handlers = _stop_on_sigterm()
     try:
-        for name in names:
-            own = service_overrides(secure_dir, "local", name) if secure_dir else []
-            procs[name] = _spawn(name, common + own + extra.get(name, []), log_dir)
-        typer.echo(f"starting {', '.join(names)} (logs in {log_dir}) ...")
+        # A secure session authenticates as one role: under --secure every service has its own process.
+        groups = process_groups(names, "none" if secure_dir else compose)
+        for group in groups:
+            own = service_overrides(secure_dir, "local", group[0]) if secure_dir else []
+            procs["+".join(group)] = _spawn(group, common + own, log_dir)
+        typer.echo(f"starting {', '.join('+'.join(g) for g in groups)} (logs in {log_dir}) ...")
         deadline = time.monotonic() + start_timeout
         while True:
             alive = alive_services(hub, tgt.keys, timeout=0.5)
@@ -506,6 +529,13 @@ def up(
     late_line = late_commands_line(sim_counters)
     if late_line:
         typer.echo(f"  {late_line}")
+    behind = sim_counters.get("behind_real_time", 0)
+    steps = sim_counters.get("armed_steps", 0)
+    if behind and steps:
+        # Said apart: in these periods the simulator itself, not the controller, missed the deadline.
+        typer.echo(f"  sim_behind     {behind} of {steps} periods ({100.0 * behind / steps:.3f} %): the "
+                   f"simulator fell behind real time itself; "
+                   f"{sim_counters.get('late_commands_simulator_behind', 0)} commands missed those deadlines")
     typer.echo(f"  logs in {log_dir}")
     if trace.note or not math.isfinite(summary.get("rmse_m_s", math.nan)):
         raise typer.Exit(1)

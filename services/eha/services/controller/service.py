@@ -79,6 +79,7 @@ class ControllerService(Service):
     """Velocity controller with fuzzy fault-tolerant arbitration."""
 
     name = "controller"
+    loop_hops = ("received", "woken", "decoded", "computed", "commanded")
 
     def __init__(self, settings: ControllerSettings, session) -> None:
         super().__init__(settings, session)
@@ -124,7 +125,8 @@ class ControllerService(Service):
         self._detector_out = Outbox(f"{self.name}:detector-requests")
         self._watch_alive()
         # The loop acts on the newest sample only: a backlog would only add delay.
-        self.subscribe_latest(self.keys.sensor_raw, SensorSample, self._on_sample)
+        self.subscribe_latest(self.keys.sensor_raw, SensorSample, self._on_sample,
+                              hops=("received", "decoded", lambda msg: msg.seq))
         self.subscribe(self.keys.fault_dof, FaultStatus, self._on_dof)
         self.subscribe(self.keys.joystick, JoystickSample, self._on_joystick)
         self.subscribe(self.keys.actuator_state, ActuatorState, self._on_actuator_state)
@@ -286,6 +288,8 @@ class ControllerService(Service):
             out = loop.step(msg.t, msg.dt, msg.x, p_a, p_b, command=command, joystick=self._joystick,
                             dof=fault.dof if fault is not None else 0.0,
                             detected=fault.detected if fault is not None else False)
+            if self.hops is not None:
+                self.hops.mark("computed", msg.seq)
             latched_now = out.latched and not self._was_latched
             self._was_latched = out.latched
             epoch = self._run_epoch
@@ -305,6 +309,8 @@ class ControllerService(Service):
             self.publish(self.keys.actuator_command, ActuatorCommand(
                 source=self.instance, seq=seq, t=msg.t, u=u, sol_y=y, sol_z=z, reply_to=msg.seq,
                 nonce=self._nonce))
+            if self.hops is not None:
+                self.hops.mark("commanded", msg.seq)
         if engaged or seq % self.cfg.status_every == 0:
             self.publish(self.keys.control_status, ControlStatus(
                 source=self.instance, seq=seq, t=msg.t, mode=mode, profile=self.profile_name,

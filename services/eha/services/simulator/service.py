@@ -16,7 +16,10 @@ Timing modes
 realtime
     the simulator is the clock: one step per period against absolute wall-clock
     deadlines; a command that arrives after its deadline is counted as late and
-    the previous command is held (as on the rig).
+    the previous command is held (as on the rig). A period the simulator itself
+    overran (it reached the deadline already late) is counted as
+    ``behind_real_time``, and a command that missed such a deadline as
+    ``late_commands_simulator_behind``, not as the controller's ``late_commands``.
 lockstep
     after publishing sample k the simulator waits for the command answering k,
     then steps: deterministic, independent of machine load (tests).
@@ -31,6 +34,7 @@ import threading
 import time
 from typing import Literal
 
+import numpy as np
 from pydantic import Field
 
 from eha.messages import ActuatorCommand, ActuatorState, PlantTruth, Request, SensorSample
@@ -64,6 +68,7 @@ class SimulatorService(Service):
     """Plant simulator standing in for the rig and its I/O bridge."""
 
     name = "simulator"
+    loop_hops = ("built", "published", "answered", "cmd_decoded", "applied")
 
     def __init__(self, settings: SimulatorSettings, session) -> None:
         super().__init__(settings, session)
@@ -90,6 +95,9 @@ class SimulatorService(Service):
         self._command_reply_to = None  # reply_to of the command the guard holds
         # Output of the last step and the guard state after it, reported by the next sample.
         self._applied = (0.0, False, False, None, False, False)
+        # Per sample (ring): did the simulator itself reach that sample's deadline late? Then a
+        # command that missed it is the simulator's lateness, not the controller's.
+        self._behind = np.zeros(4096, dtype=bool)
 
     # -- subscriptions and commands ------------------------------------------
     def setup(self) -> None:
@@ -97,7 +105,8 @@ class SimulatorService(Service):
         scratch = EHAPlant(self.cfg.plant)
         scratch.step(0.0, self.dt, 0.0, False, False)
         SensorModel(self.cfg.sensors, seed=0).sample(0.0, scratch.p_a, scratch.p_b, scratch.position)
-        self.subscribe(self.keys.actuator_command, ActuatorCommand, self._on_command)
+        self.subscribe(self.keys.actuator_command, ActuatorCommand, self._on_command,
+                       hops=("answered", "cmd_decoded", lambda cmd: cmd.reply_to))
         self.command("sim", "fault", self._cmd_fault)
         self.command("sim", "load", self._cmd_load)
         self.command("sim", "reset", self._cmd_reset)
@@ -115,7 +124,10 @@ class SimulatorService(Service):
                 self.latency.add(received - self._published_at)
             if cmd.reply_to is not None and cmd.reply_to < self._seq and self.guard.armed:
                 # Its sample's step has been taken (the previous command was held): late.
-                self.count("late_commands")
+                if self._behind[cmd.reply_to % self._behind.size]:
+                    self.count("late_commands_simulator_behind")
+                else:
+                    self.count("late_commands")
             if cmd.reply_to is not None and cmd.reply_to > self._seq:
                 self.decoder.reject(self.keys.actuator_command, f"reply_to {cmd.reply_to} is in the future")
                 return
@@ -223,13 +235,18 @@ class SimulatorService(Service):
     def run(self) -> None:
         timing = self.cfg.timing
         next_deadline = time.perf_counter()
+        hops = self.hops
         while not self.stop_event.is_set():
+            if hops is not None:
+                hops.mark("built", self._seq)
             with self._lock:
                 sample = self._sample()
                 truth = self._truth() if self._seq % self.cfg.truth_every == 0 else None
             with self._lock:
                 self._published_at = time.perf_counter()
             self.publish(self.keys.sensor_raw, sample)
+            if hops is not None:
+                hops.mark("published", sample.seq)
             if truth is not None:
                 self.publish(self.keys.sim_truth, truth)
             k = sample.seq
@@ -253,13 +270,25 @@ class SimulatorService(Service):
                 # (Disarmed, lock-step has nobody to wait for: it keeps real time rather than spin.)
                 next_deadline += self.dt
                 delay = next_deadline - time.perf_counter()
+                # Past the deadline before sleeping: this period went to the simulator itself
+                # (its own step and publishing, or the scheduler), the controller had no time.
+                behind = timing == "realtime" and delay <= 0
+                self._behind[k % self._behind.size] = behind
+                if behind:
+                    self.count("behind_real_time")
                 if delay > 0:
                     time.sleep(delay)
-                elif delay < -self.cfg.overrun_slack_s:
+                elif behind:
+                    # Still let the other threads of this process (a composed controller) run
+                    # before the step, rather than race through periods holding the interpreter.
+                    time.sleep(0)
+                if delay < -self.cfg.overrun_slack_s:
                     self.count("overruns")
                     next_deadline = time.perf_counter()
             else:
                 next_deadline = time.perf_counter()
+            if hops is not None:
+                hops.mark("applied", k)
             self._step(k)
 
     def _step(self, k: int) -> None:

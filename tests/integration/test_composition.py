@@ -1,0 +1,154 @@
+"""Simulator and controller composed in one process (one Zenoh session) versus separate processes.
+
+The guard's trip timing must not depend on the layout: when the controller dies
+(separate process: SIGKILL) or hangs (composed: its loop thread blocks on its own
+lock, as in a deadlock, while the process lives on), the actuator side reaches
+its safe state within 60 ms of simulated time after the last command it got.
+And a composed process still puts every message on the bus.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+import numpy as np
+import pytest
+
+from eha.client import request
+from eha.compose import service_classes
+from eha.control.catalog import resolve_profile
+from eha.messages import ActuatorCommand, ActuatorState, ControlStatus, SensorSample
+from eha.plant import PlantParams
+from eha.service import ServiceHost
+from eha.settings import load_settings
+from eha.sim.closed_loop import run_closed_loop
+from eha.zenoh_config import to_zenoh_config
+
+pytestmark = pytest.mark.integration
+
+#: The guard's default timeout (50 ms) plus one state period at 1 kHz and one period of slack.
+SAFE_WITHIN_S = 0.060
+
+
+class Composed:
+    """simulator+controller on one session inside this test process, joined to the rig's hub."""
+
+    def __init__(self, rig, *overrides: str) -> None:
+        import zenoh
+
+        specs = []
+        for name in ("simulator", "controller"):
+            cls, settings_cls = service_classes(name)
+            specs.append((cls, load_settings(settings_cls, None, [f"zenoh.rig={rig.keys.rig}", *overrides],
+                                             service=name).model_copy(update={"zenoh": rig.zenoh})))
+        self.session = zenoh.open(to_zenoh_config(rig.zenoh))
+        self.host = ServiceHost(specs, self.session)
+        self.simulator, self.controller = self.host.services
+        self.host.start()
+        self.thread = threading.Thread(target=self.host.run, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.host.stop()
+        self.thread.join(10)
+        self.host.close()
+        self.session.close()
+
+
+def assert_safe_within_limit(commands, states) -> float:
+    tripped = states.wait_for(lambda xs: any(s.tripped for s in xs), 10.0)
+    first = next(s for s in tripped if s.tripped)
+    before = [c for c in commands.snapshot() if c.t < first.t]
+    assert before, "no command before the trip"
+    assert (first.u, first.sol_y, first.sol_z) == (0.0, False, False)
+    assert first.reason.startswith("no valid command")
+    delay = first.t - before[-1].t
+    assert delay <= SAFE_WITHIN_S, f"safe state {1e3 * delay:.1f} ms after the last command"
+    return delay
+
+
+def start_run_and_wait_moving(rig, states) -> None:
+    ack = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump"}, timeout=10.0)
+    assert ack.ok, ack.message
+    states.wait_for(lambda xs: any(s.armed and abs(s.u) > 0.05 for s in xs), 30.0)
+
+
+def test_separate_controller_killed_safe_state_within_60_ms(rig):
+    rig.start("simulator", "timing=realtime", "state_every=1")
+    rig.start("controller")
+    commands = rig.collect(rig.keys.actuator_command, ActuatorCommand)
+    states = rig.collect(rig.keys.actuator_state, ActuatorState)
+    try:
+        start_run_and_wait_moving(rig, states)
+        rig.procs["controller"].send_signal(signal.SIGKILL)
+        rig.procs["controller"].wait(5)
+        assert_safe_within_limit(commands, states)
+    finally:
+        commands.close()
+        states.close()
+        rig.stop("simulator")
+        rig.procs.pop("controller", None)
+
+
+def test_composed_controller_hangs_safe_state_within_60_ms_and_all_messages_on_the_bus(rig):
+    composed = Composed(rig, "simulator:timing=realtime", "simulator:state_every=1")
+    commands = rig.collect(rig.keys.actuator_command, ActuatorCommand)
+    states = rig.collect(rig.keys.actuator_state, ActuatorState)
+    samples = rig.collect(rig.keys.sensor_raw, SensorSample)
+    status = rig.collect(rig.keys.control_status, ControlStatus)
+    try:
+        rig.wait_alive("simulator")
+        rig.wait_alive("controller")
+        start_run_and_wait_moving(rig, states)
+        # Every stream of the composed loop reaches a subscriber outside the process.
+        for stream in (commands, samples, status):
+            stream.wait_for(lambda xs: len(xs) > 10, 10.0)
+        # The controller hangs: its loop thread blocks on the controller's own lock for good.
+        composed.controller._lock.acquire()
+        try:
+            assert_safe_within_limit(commands, states)
+        finally:
+            composed.controller._lock.release()
+    finally:
+        for c in (commands, states, samples, status):
+            c.close()
+        composed.close()
+
+
+def lockstep_rmse(rig) -> float:
+    status = rig.collect(rig.keys.control_status, ControlStatus)
+    try:
+        rig.wait_alive("simulator")
+        rig.wait_alive("controller")
+        ack = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump"}, timeout=10.0)
+        assert ack.ok, ack.message
+        items = status.wait_for(lambda xs: any(x.done for x in xs), 180.0)
+    finally:
+        status.close()
+    final = next(x for x in items if x.done)
+    assert final.note == "", final.note
+    trace = [x for x in items if x.mode != "idle"]
+    err = np.array([s.reference - s.velocity for s in trace])
+    print(f"{len(trace)} status samples")
+    return float(np.sqrt(np.mean(err**2)))
+
+
+def test_composed_and_separate_lockstep_loops_track_alike(rig):
+    composed = Composed(rig, "simulator:timing=lockstep", "simulator:seed=3")
+    try:
+        rmse_composed = lockstep_rmse(rig)
+    finally:
+        composed.close()
+    rig.start("simulator", "timing=lockstep", "seed=3")
+    rig.start("controller")
+    try:
+        rmse_separate = lockstep_rmse(rig)
+    finally:
+        rig.stop("controller")
+        rig.stop("simulator")
+    inproc = run_closed_loop(resolve_profile("dig-and-dump"), PlantParams(), seed=3)
+    rmse_inproc = float(np.sqrt(np.mean((inproc.reference - inproc.v_est) ** 2)))
+    print(f"RMSE composed {rmse_composed:.5f} separate {rmse_separate:.5f} in-process {rmse_inproc:.5f}")
+    assert rmse_composed == pytest.approx(rmse_separate, rel=0.02)
+    assert rmse_composed == pytest.approx(rmse_inproc, rel=0.05)
