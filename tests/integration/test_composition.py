@@ -150,5 +150,7 @@ def test_composed_and_separate_lockstep_loops_track_alike(rig):
     inproc = run_closed_loop(resolve_profile("dig-and-dump"), PlantParams(), seed=3)
     rmse_inproc = float(np.sqrt(np.mean((inproc.reference - inproc.v_est) ** 2)))
     print(f"RMSE composed {rmse_composed:.5f} separate {rmse_separate:.5f} in-process {rmse_inproc:.5f}")
-    assert rmse_composed == pytest.approx(rmse_separate, rel=0.02)
-    assert rmse_composed == pytest.approx(rmse_inproc, rel=0.05)
+    # Composed: 0.3 % from the in-process loop in two runs; separate: 1.7 % and 3.5 % (the
+    # tolerance of test_loop_over_zenoh). The layout must not make tracking worse.
+    assert rmse_composed == pytest.approx(rmse_inproc, rel=0.02)
+    assert rmse_separate == pytest.approx(rmse_inproc, rel=0.05)

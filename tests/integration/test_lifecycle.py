@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from eha import __version__
+from eha.cli.up import DEFAULT_COMPOSE, UP_SERVICES, process_groups
 from eha.client import request, service_status
 from eha.processes import spawn
 from eha.service import ALREADY_RUNNING_EXIT
@@ -75,7 +76,8 @@ def test_services_of_a_sigkilled_eha_up_die_within_2_s(tmp_path):
                 "up", "--log-dir", str(tmp_path), "--no-live"], stdout=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 60.0
-        while len(kids := _children(up.pid)) < 5:  # every service spawned, none up yet on a 2-core machine
+        processes = len(process_groups(list(UP_SERVICES), DEFAULT_COMPOSE))
+        while len(kids := _children(up.pid)) < processes:  # every process spawned, none up yet on 2 cores
             assert up.poll() is None and time.monotonic() < deadline, (up.poll(), kids)
             time.sleep(0.02)
     finally:

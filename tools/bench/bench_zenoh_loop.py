@@ -7,7 +7,8 @@ In one run, on the same machine load:
 
 1. **the yardstick**: a bare zenoh-python ping-pong between two processes that
    join a hub here exactly as the services do (peer mode, loopback), one ping per
-   period at the loop rate — the round trip no loop over this transport can beat;
+   period at the loop rate — the round trip no loop over this transport can beat —
+   and the same ping-pong within one session (what a composed process gets);
 2. **the loop**, for each ``--compose`` layout: ``none`` runs the simulator
    (paced real time) and the controller as two processes; ``fast-loop`` runs
    both in one process (``eha run simulator+controller``, one Zenoh session).
@@ -69,11 +70,19 @@ def pong(endpoint: str, prefix: str) -> None:
     session.close()
 
 
-def ping(endpoint: str, prefix: str, rate: float, count: int) -> None:
-    """One ping per period (absolute deadlines), print the round-trip times [µs] as JSON."""
+def ping(endpoint: str, prefix: str, rate: float, count: int, in_session: bool = False) -> None:
+    """One ping per period (absolute deadlines), print the round-trip times [µs] as JSON.
+
+    ``in_session``: the pong runs in this process on the same session (what a composed
+    process gets: Zenoh's local delivery, no socket).
+    """
     import threading
 
     session = _peer_session(endpoint)
+    if in_session:
+        echo = session.declare_publisher(f"{prefix}/pong", express=True)
+        echo_sub = session.declare_subscriber(f"{prefix}/ping", lambda s: echo.put(s.payload.to_bytes()))
+        token = session.liveliness().declare_token(f"{prefix}/alive/pong")
     answered = threading.Event()
     sub = session.declare_subscriber(f"{prefix}/pong", lambda s: answered.set())
     pub = session.declare_publisher(f"{prefix}/ping", express=True)
@@ -97,19 +106,26 @@ def ping(endpoint: str, prefix: str, rate: float, count: int) -> None:
         if delay > 0:
             time.sleep(delay)
     sub.undeclare()
+    if in_session:
+        token.undeclare()
+        echo_sub.undeclare()
     session.close()
     print(json.dumps(rtt))
 
 
-def ping_pong(endpoint: str, rate: float, count: int) -> np.ndarray:
-    prefix = f"pingpong{os.getpid()}"
+def ping_pong(endpoint: str, rate: float, count: int, in_session: bool = False) -> np.ndarray:
+    prefix = f"pingpong{os.getpid()}{'s' if in_session else ''}"
     me = [sys.executable, __file__]
+    ping_args = [*me, "--role", "ping", "--endpoint", endpoint, "--prefix", prefix, "--rate", str(rate),
+                 "--count", str(count)]
+    if in_session:
+        return np.array(json.loads(subprocess.run([*ping_args, "--in-session"], capture_output=True, text=True,
+                                                  timeout=120 + 3 * count / rate, check=True).stdout))
     ponger = subprocess.Popen([*me, "--role", "pong", "--endpoint", endpoint, "--prefix", prefix],
                               stdin=subprocess.PIPE)
     try:
-        out = subprocess.run([*me, "--role", "ping", "--endpoint", endpoint, "--prefix", prefix,
-                              "--rate", str(rate), "--count", str(count)],
-                             capture_output=True, text=True, timeout=120 + 3 * count / rate, check=True).stdout
+        out = subprocess.run(ping_args, capture_output=True, text=True, timeout=120 + 3 * count / rate,
+                             check=True).stdout
     finally:
         ponger.stdin.close()
         ponger.wait(10)
@@ -160,6 +176,7 @@ def run_loop(hub, endpoint: str, rig: str, compose: str, rate: float, profile: s
         stop_processes(procs)
     status = [decode_strict(ControlStatus, b) for b in payloads]
     engaged = [s for s in status if s.mode != "idle"]
+    note = next((s.note for s in status if s.done), "no end of run seen")
     err = np.array([s.reference - s.velocity for s in engaged])
     table = load_tables([trace_dir / "simulator.npz", trace_dir / "controller.npz"])
     # Only the periods of the run: the controller commands only while engaged.
@@ -175,6 +192,8 @@ def run_loop(hub, endpoint: str, rig: str, compose: str, rate: float, profile: s
         "commands": commands,
         "breakdown": hop_breakdown(table, QUANTILES),
         "overruns": counters.get("overruns", 0),
+        "behind": counters.get("behind_real_time", 0),
+        "note": note,
     }
 
 
@@ -192,12 +211,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--prefix", help=argparse.SUPPRESS)
     parser.add_argument("--rate", type=float, help=argparse.SUPPRESS)
     parser.add_argument("--count", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--in-session", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.role == "pong":
         pong(args.endpoint, args.prefix)
         return 0
     if args.role == "ping":
-        ping(args.endpoint, args.prefix, args.rate, args.count)
+        ping(args.endpoint, args.prefix, args.rate, args.count, args.in_session)
         return 0
 
     import zenoh
@@ -216,18 +236,25 @@ def main(argv: list[str] | None = None) -> int:
             window = max(2, int(round(0.1 * rate)))
             rtt = ping_pong(endpoint, rate, args.pings)
             rtt_q = [float(np.quantile(rtt, q)) for q in QUANTILES]
+            local = ping_pong(endpoint, rate, args.pings, in_session=True)
+            local_q = [float(np.quantile(local, q)) for q in QUANTILES]
             ref = run_closed_loop(resolve_profile(args.profile), PlantParams(), rate_hz=rate, seed=args.seed,
                                   window=window)
             rmse_in = float(np.sqrt(np.mean((ref.reference - ref.v_est) ** 2)))
             print(f"\n== {rate:g} Hz; yardstick: bare zenoh-python ping-pong, two processes, same hub, "
                   f"n={rtt.size}: round trip p50 {rtt_q[0]:.0f} / p99 {rtt_q[1]:.0f} / p99.9 {rtt_q[2]:.0f} µs")
+            print(f"   the same ping-pong inside one session (a composed process): p50 {local_q[0]:.0f} / "
+                  f"p99 {local_q[1]:.0f} / p99.9 {local_q[2]:.0f} µs (p50 ratio {local_q[0] / rtt_q[0]:.2f})")
             for compose in args.compose:
                 with tempfile.TemporaryDirectory(prefix="eha-hops-") as tmp:
                     z = run_loop(hub, endpoint, rig, compose, rate, args.profile, window, args.seed, args.pin,
                                  args.rt, Path(tmp))
                 print(f"\n-- compose={compose}: {z['commands']} commands, late {100 * z['late_fraction']:.3f} % "
                       f"(stamps: {100 * z['late_by_stamps']:.3f} %), overruns {z['overruns']}, "
-                      f"RMSE {z['rmse']:.5f} vs in-process {rmse_in:.5f} (ratio {z['rmse'] / rmse_in:.4f})")
+                      f"RMSE {z['rmse']:.5f} vs in-process {rmse_in:.5f} (ratio {z['rmse'] / rmse_in:.4f}); "
+                      f"simulator behind real time in {z['behind']} periods")
+                if z["note"]:
+                    print(f"   run ended early: {z['note']} (figures cover only part of the profile)")
                 print(f"{'hop':44s} {'n':>7} {'p50 µs':>8} {'p99 µs':>8} {'p99.9 µs':>9} {'p50/rtt':>8}")
                 for label, n, q in z["breakdown"]:
                     print(f"{label:44s} {n:7d} {q[0]:8.1f} {q[1]:8.1f} {q[2]:9.1f} {q[0] / rtt_q[0]:8.2f}")

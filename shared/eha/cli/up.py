@@ -38,6 +38,8 @@ SERVICE_MODULES = {
     "foxglove": "eha.services.foxglove.service",
     "dashboard": "eha.services.dashboard.service",
 }
+#: Which services `eha up` puts into one process by default (eha.compose.LAYOUTS; docs/architecture.md).
+DEFAULT_COMPOSE = "fast-loop"
 #: What `eha up` starts by default, in start order (the tuner is started on demand).
 UP_SERVICES = ("simulator", "denoiser", "fault-detector", "controller", "recorder")
 
@@ -358,7 +360,7 @@ def up(
                                                         "keys generated for this run (docs/security.md)"),
     dashboard: bool = typer.Option(False, "--dashboard", help="also start the read-only web dashboard"),
     dashboard_listen: str = typer.Option("127.0.0.1:8050", help="HOST:PORT of the dashboard page"),
-    compose: str = typer.Option("fast-loop", help="fast-loop: simulator and controller in one process (one Zenoh "
+    compose: str = typer.Option(DEFAULT_COMPOSE, help="fast-loop: simulator and controller in one process (one Zenoh "
                                 "session), the rest alone | none: a process per service | all: one process"),
 ) -> None:
     """Start the services on this machine over Zenoh, run a profile on the simulated rig, summarise."""
