@@ -57,8 +57,8 @@ def available_services() -> list[str]:
 
 
 def run(ctx: typer.Context, service: str = typer.Argument(
-        "", help=f"service to run in this process ({' | '.join(SERVICE_MODULES)}), or several joined by '+' "
-                 "(simulator+controller); none: the services of the --config file's [process] table")) -> None:
+        "", help=f"service to run in this process: {' | '.join(SERVICE_MODULES)} (or several joined by '+', "
+                 "e.g. simulator+controller; none: the services of the --config file's [process] table)")) -> None:
     """Run one service, or several in one process, in the foreground; extra options go to the service(s).
 
     Examples: ``eha run controller --connect tcp/192.168.1.20:7447 --rig bench``;
