@@ -135,12 +135,14 @@ def lockstep_rmse(rig) -> float:
 
 
 def test_composed_and_separate_lockstep_loops_track_alike(rig):
-    composed = Composed(rig, "simulator:timing=lockstep", "simulator:seed=3")
+    # A generous lock-step watchdog: this test is about tracking, and a busy 2-core CI
+    # machine can delay one command by more than the default second.
+    composed = Composed(rig, "simulator:timing=lockstep", "simulator:seed=3", "simulator:lockstep_timeout_s=30")
     try:
         rmse_composed = lockstep_rmse(rig)
     finally:
         composed.close()
-    rig.start("simulator", "timing=lockstep", "seed=3")
+    rig.start("simulator", "timing=lockstep", "seed=3", "lockstep_timeout_s=30")
     rig.start("controller")
     try:
         rmse_separate = lockstep_rmse(rig)
