@@ -371,7 +371,8 @@ class ServiceHost:
             thread = threading.Thread(target=self._run, args=(service,), name=f"{service.name}:run", daemon=True)
             self._threads.append(thread)
             thread.start()
-        self.stop_event.wait()
+        while not self.stop_event.wait(0.2):  # a timed wait: signal handlers run in this thread
+            pass
         self.stop()
         for thread in self._threads:
             thread.join(timeout=5.0)
@@ -408,6 +409,10 @@ def _one_process_settings(specs: list[tuple[type[Service], ServiceSettings]]) ->
                 raise ValueError(f"{name} of {cls.name} differs from that of {specs[0][0].name}: "
                                  "services in one process share one session and one scheduling")
     return first
+
+
+class _StopDuringStart(Exception):
+    """SIGINT/SIGTERM arrived while the services were still starting."""
 
 
 def _with_role(settings: ServiceSettings, role: str) -> ServiceSettings:
@@ -459,17 +464,26 @@ def run_services(specs: list[tuple[type[Service], ServiceSettings]]) -> int:
                 return 3
         host = ServiceHost(specs, session)
 
+        starting = True
+
         def on_signal(signum: int, _frame: Any) -> None:
             log.info("%s: signal %d, stopping", names, signum)
             host.stop()
+            if starting:
+                # Set-up (kernel warm-up, declarations) can take seconds on a busy machine:
+                # abandon it now rather than finish starting only to stop.
+                raise _StopDuringStart
 
         previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             try:
                 host.start()
+                starting = False
             except AlreadyRunning as exc:
                 log.error("%s", exc)
                 return ALREADY_RUNNING_EXIT
+            except _StopDuringStart:
+                return 0
             host.run()
         finally:
             host.close()

@@ -19,7 +19,10 @@ realtime
     the previous command is held (as on the rig). A period the simulator itself
     overran (it reached the deadline already late) is counted as
     ``behind_real_time``, and a command that missed such a deadline as
-    ``late_commands_simulator_behind``, not as the controller's ``late_commands``.
+    ``late_commands_simulator_behind``, not as the controller's ``late_commands``;
+    in such a period the simulator waits up to one period of wall time for the
+    command before stepping, so that its own lateness does not starve the
+    controller (simulated time then runs slower than the wall clock).
 lockstep
     after publishing sample k the simulator waits for the command answering k,
     then steps: deterministic, independent of machine load (tests).
@@ -279,9 +282,15 @@ class SimulatorService(Service):
                 if delay > 0:
                     time.sleep(delay)
                 elif behind:
-                    # Still let the other threads of this process (a composed controller) run
-                    # before the step, rather than race through periods holding the interpreter.
-                    time.sleep(0)
+                    # The simulator itself is late: the controller is still owed its period.
+                    # Wait up to one period (wall time) for the answer to k rather than step at
+                    # once and charge the simulator's lateness to the controller (simulated time
+                    # then runs slower than the wall clock, which behind_real_time reports). A
+                    # controller that is gone still trips the guard: 50 such steps, 0.1 s.
+                    with self._lock:
+                        if self.guard.armed and not self.guard.tripped and k > self._arm_seq:
+                            self._answered.wait_for(lambda: self._last_reply_to >= k or self.stop_event.is_set(),
+                                                    timeout=self.dt)
                 if delay < -self.cfg.overrun_slack_s:
                     self.count("overruns")
                     next_deadline = time.perf_counter()
