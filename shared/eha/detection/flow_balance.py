@@ -115,6 +115,18 @@ class FlowBalanceSettings(BaseModel):
     beta_prior: float = Field(
         0.05, ge=0,
         description="weight of the nominal bulk modulus in the fit, as a share of the pressure excitation")
+    max_window_s: PositiveFloat = Field(
+        10.0, description="a window with fewer than min_rows valid equations extends back up to this long, s")
+    k_cross_lam: float = Field(
+        0.0, description="healthy laminar cross-port flow (pump) per Pa of p_a - p_b, m^3/(s Pa) (commissioning)")
+    k_case: float = Field(
+        0.0, description="healthy case drain of the closed chamber per Pa, m^3/(s Pa) (commissioning)")
+    max_corr: float = Field(
+        1.0, gt=0, le=1.0, description="a window whose leak and bulk-modulus regressors correlate more than "
+        "this is not decidable (the two cannot be told apart); 1: off")
+    motor_zeta: float = Field(
+        0.0, ge=0, description="0: first-order motor lag tau_m; > 0: second-order drive with this damping and "
+        "w_n = 2 zeta / tau_m (commissioning)")
 
     @classmethod
     def from_plant(cls, params, **overrides) -> FlowBalanceSettings:
@@ -130,6 +142,9 @@ class FlowBalanceSettings(BaseModel):
 
     def window_blocks(self) -> int:
         return max(1, int(round(self.window_s / self.block_s)))
+
+    def max_window_blocks(self) -> int:
+        return max(self.window_blocks(), int(round(self.max_window_s / self.block_s)))
 
 
 class FlowBalanceModel(BaseModel):
@@ -149,6 +164,8 @@ class FlowBalanceModel(BaseModel):
         THESIS_DOF_TABLE, description="(leak L/min at dp_ref, DoF) points, increasing")
     beta_max_rel_se: PositiveFloat = Field(0.1, description="bulk-modulus estimates with a larger relative SE are ignored")
     beta_points: PositiveInt = Field(12, description="the bulk modulus is the median of this many recent estimates")
+    beta_ci_z: float = Field(
+        0.0, ge=0, description="a bulk-modulus change needs median * (1 +- z * median rel. SE) outside beta_band")
 
     @model_validator(mode="after")
     def _check(self):
@@ -183,6 +200,12 @@ class FlowDecisionResult:
     leak_lpm: float
     beta: float
     ready: bool
+    reason: str = ""  # why the block cannot be decided ("" when ready)
+
+
+#: Why a chamber equation of a block is not valid (codes of FlowBlocks.a_why / b_why).
+REASONS = ("", "port open or valve settling", "warming up", "closed chamber at charge pressure (make-up check valve)",
+           "closed chamber at relief pressure")
 
 
 class FlowDecision:
@@ -206,16 +229,20 @@ class FlowDecision:
     def update(self, est: FlowEstimate) -> FlowDecisionResult:
         m = self.model
         if est.ready and np.isfinite(est.beta) and est.beta_rel_se <= m.beta_max_rel_se:
-            self._betas.append(est.beta)
-        beta = float(np.median(self._betas)) if len(self._betas) >= max(1, m.beta_points // 2) else np.nan
+            self._betas.append((est.beta, est.beta_rel_se))
+        enough = len(self._betas) >= max(1, m.beta_points // 2)
+        beta = float(np.median([b for b, _ in self._betas])) if enough else np.nan
+        se = float(np.median([e for _, e in self._betas])) if enough else np.inf
         if not est.ready:
-            return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False)
+            return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False,
+                                      est.reason or "not enough valid blocks")
         if est.leak_lpm > m.threshold_lpm:
             conf = float(min(1.0, 1.0 - m.threshold_lpm / est.leak_lpm))
             return FlowDecisionResult(est.t, float(m.dof(est.leak_lpm)), True, "internal_leakage", conf,
                                       est.leak_lpm, beta, True)
         lo, hi = m.beta_band
-        if np.isfinite(beta) and not lo <= beta <= hi:
+        ci = m.beta_ci_z * se
+        if np.isfinite(beta) and (beta * (1.0 - ci) > hi or beta * (1.0 + ci) < lo):
             ratio = beta / hi if beta > hi else lo / beta
             return FlowDecisionResult(est.t, 0.0, True, "bulk_modulus", float(min(1.0, 1.0 - 1.0 / ratio)),
                                       est.leak_lpm, beta, True)
@@ -239,6 +266,8 @@ class FlowBlocks:
     c: np.ndarray
     a_ok: np.ndarray
     b_ok: np.ndarray
+    a_why: np.ndarray | None = None  # REASONS code per block (0: valid)
+    b_why: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -253,21 +282,53 @@ class FlowEstimate:
     beta_rel_se: float
     rows: int
     ready: bool
+    reason: str = ""  # the commonest rejection in the window when not ready
 
 
 def _ssqrt(dp, dp_s):
     return dp / np.sqrt(np.sqrt(dp * dp + dp_s * dp_s))
 
 
-def _motor_volume_terms(u, dt, st: FlowBalanceSettings, omega0=0.0):
-    """Per-sample pumped volume / V_d and the lag state, exact for a zero-order-held ``u``."""
-    a = np.exp(-dt / st.tau_m)
-    w_ss = st.K_m * np.asarray(u, dtype=np.float64)
-    zi = np.array([a * omega0])
-    # omega_k (before sample k's input): omega_{k+1} = a omega_k + (1 - a) K_m u_k
-    after, _ = lfilter([1.0 - a], [1.0, -a], w_ss, zi=zi)
-    omega = np.concatenate(([omega0], after[:-1])) if w_ss.size else w_ss
-    return dt * w_ss + (omega - w_ss) * st.tau_m * (1.0 - a), (after[-1] if w_ss.size else omega0)
+def _motor_volume_terms(u, dt, st: FlowBalanceSettings, state=0.0):
+    """Per-sample pumped volume / V_d and the motor state after the samples (zero-order-held ``u``).
+
+    First order (``motor_zeta = 0``): exact, the state is the speed.  Second
+    order: the speed from the exact ZOH discretisation of
+    ``w_n^2 K_m / (s^2 + 2 zeta w_n s + w_n^2)``, the volume by the trapezoid
+    rule (the speed of a second-order lag is smooth); the state is
+    ``(filter state, speed)``.
+    """
+    u = np.asarray(u, dtype=np.float64)
+    if st.motor_zeta <= 0.0:
+        omega0 = float(state)
+        a = np.exp(-dt / st.tau_m)
+        w_ss = st.K_m * u
+        zi = np.array([a * omega0])
+        # omega_k (before sample k's input): omega_{k+1} = a omega_k + (1 - a) K_m u_k
+        after, _ = lfilter([1.0 - a], [1.0, -a], w_ss, zi=zi)
+        omega = np.concatenate(([omega0], after[:-1])) if w_ss.size else w_ss
+        return dt * w_ss + (omega - w_ss) * st.tau_m * (1.0 - a), (after[-1] if w_ss.size else omega0)
+    b, a = _second_order(dt, st)
+    zi, omega0 = (np.zeros(2), 0.0) if np.isscalar(state) else state
+    after, zf = lfilter(b, a, st.K_m * u, zi=zi)
+    if not u.size:
+        return u, (zi, omega0)
+    before = np.concatenate(([omega0], after[:-1]))
+    return 0.5 * dt * (before + after), (zf, float(after[-1]))
+
+
+_SECOND_ORDER_CACHE: dict = {}
+
+
+def _second_order(dt, st):
+    key = (dt, st.tau_m, st.motor_zeta)
+    if key not in _SECOND_ORDER_CACHE:
+        from scipy.signal import cont2discrete
+
+        wn = 2.0 * st.motor_zeta / st.tau_m
+        num, den, _ = cont2discrete(([wn * wn], [1.0, 2.0 * st.motor_zeta * wn, wn * wn]), dt, method="zoh")
+        _SECOND_ORDER_CACHE[key] = (np.ravel(num)[1:] if np.ravel(num)[0] == 0 else np.ravel(num), np.ravel(den))
+    return _SECOND_ORDER_CACHE[key]
 
 
 def _since(i0, last_change):
@@ -275,10 +336,13 @@ def _since(i0, last_change):
     return i0 - last_change if last_change > 0 else i0 + 10 ** 9
 
 
-def _within(p, lo, hi, smooth_s, dt):
+def _bound_code(p, lo, hi, smooth_s, dt):
+    """0 if the moving average of ``p`` stays within ``[lo, hi]``, else the REASONS code."""
     w = min(p.size, max(1, int(round(smooth_s / dt))))
     m = np.convolve(p, np.full(w, 1.0 / w), mode="valid") if w > 1 else p
-    return bool(lo <= m.min() and m.max() <= hi)
+    if m.min() < lo:
+        return 3
+    return 4 if m.max() > hi else 0
 
 
 def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z, since_start):
@@ -297,11 +361,19 @@ def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z,
     # p_charge - dp_check; the raw minimum of noisy samples would understate it, so the
     # bounds apply to a short moving average within the block.
     lo, hi = st.p_charge - st.dp_check + st.p_margin, st.p_relief - st.p_margin
-    a_ok = a_ok and warm and _within(p_a[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
-    b_ok = b_ok and warm and _within(p_b[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
-    y = ((v_pumped - st.A_a * dx) / T, (v_pumped - st.A_b * dx) / T)
+    a_why = 0 if a_ok else 1
+    b_why = 0 if b_ok else 1
+    if a_why == 0:
+        a_why = 2 if not warm else _bound_code(p_a[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
+    if b_why == 0:
+        b_why = 2 if not warm else _bound_code(p_b[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
+    # Healthy cross-port (pump) and case-drain flows found at commissioning are part of the
+    # healthy balance: subtracted, so that only the change is reported as a leak.
+    base = st.k_cross_lam * float((p_a[i0:i1] - p_b[i0:i1]).mean())
+    y = ((v_pumped - st.A_a * dx) / T - base - st.k_case * float(p_a[i0:i1].mean()),
+         (v_pumped - st.A_b * dx) / T - base + st.k_case * float(p_b[i0:i1].mean()))
     c = ((st.V_oa + st.A_a * xm) * (p_a[i1] - p_a[i0]) / T, -(st.V_ob - st.A_b * xm) * (p_b[i1] - p_b[i0]) / T)
-    return y, s, c, a_ok, b_ok
+    return y, s, c, a_why == 0, b_why == 0, a_why, b_why
 
 
 def _fit(y, s, c, ok, st: FlowBalanceSettings):
@@ -326,14 +398,38 @@ def _fit(y, s, c, ok, st: FlowBalanceSettings):
     resid = yv - k * sv - g * cv
     sigma2 = (resid @ resid) / max(rows - 2, 1)
     rel_se = float(np.sqrt(sigma2 * m[0, 0] / det) / abs(g)) if g != 0 else np.inf
+    corr = abs(sv @ cv) / np.sqrt((sv @ sv) * (cv @ cv) + 1e-300)
+    if corr > st.max_corr:
+        return np.nan, np.nan, -rows, np.inf  # negative rows: valid equations, but not separable
     return float(k), (float(1.0 / g) if g > 0 else np.inf), rows, rel_se
 
 
-def _estimate(t, fit, full, st):
+def _window_fit(y, s, c, ok, why, st):
+    """Fit over the newest ``window_blocks`` blocks, extended back (up to all given) while too few are valid."""
+    w = st.window_blocks()
+    n = y.shape[0]
+    lo = max(0, n - w)
+    while lo > 0 and int(ok[lo:].sum()) < st.min_rows:
+        lo -= 1
+    fit = _fit(y[lo:], s[lo:], c[lo:], ok[lo:], st)
+    reason = ""
+    if fit[2] < 0:
+        return (np.nan, np.nan, -fit[2], np.inf), "leak and bulk modulus not separable (too little pressure motion)"
+    if fit[2] < st.min_rows or not np.isfinite(fit[0]):
+        codes = why[max(0, n - w):].ravel()
+        codes = codes[codes > 0]
+        reason = REASONS[int(np.bincount(codes).argmax())] if codes.size else "no pressure excitation"
+    return fit, reason
+
+
+def _estimate(t, fit, full, st, reason=""):
     k, beta, rows, rel_se = fit
     ready = bool(full and rows >= st.min_rows and np.isfinite(k))
+    if not full:
+        reason = "warming up"
     leak = float(k * np.sqrt(np.sqrt(st.dp_ref ** 2 + st.dp_smooth ** 2)) * M3S_TO_LPM) if np.isfinite(k) else np.nan
-    return FlowEstimate(t=float(t), leak_lpm=leak, k_l=k, beta=beta, beta_rel_se=rel_se, rows=rows, ready=ready)
+    return FlowEstimate(t=float(t), leak_lpm=leak, k_l=k, beta=beta, beta_rel_se=rel_se, rows=rows, ready=ready,
+                        reason="" if ready else reason)
 
 
 def flow_blocks(u, sol_y, sol_z, x, p_a, p_b, dt, settings=FlowBalanceSettings(), t0=0.0) -> FlowBlocks:
@@ -365,22 +461,28 @@ def flow_blocks(u, sol_y, sol_z, x, p_a, p_b, dt, settings=FlowBalanceSettings()
     last_z = np.maximum.accumulate(np.where(np.r_[True, sol_z[1:] != sol_z[:-1]], idx, 0))
     rows = [_block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st,
                         _since(i0, last_y[i0]), _since(i0, last_z[i0]), i0) for i0 in range(0, nb * n, n)]
-    y, s, c, a_ok, b_ok = (list(col) for col in zip(*rows)) if rows else ([], [], [], [], [])
+    y, s, c, a_ok, b_ok, a_why, b_why = (list(col) for col in zip(*rows)) if rows else ([],) * 7
     return FlowBlocks(t=t0 + (np.arange(nb) + 1) * n * dt, y=np.asarray(y, dtype=np.float64).reshape(-1, 2),
                       s=np.asarray(s, dtype=np.float64), c=np.asarray(c, dtype=np.float64).reshape(-1, 2),
-                      a_ok=np.asarray(a_ok, dtype=bool), b_ok=np.asarray(b_ok, dtype=bool))
+                      a_ok=np.asarray(a_ok, dtype=bool), b_ok=np.asarray(b_ok, dtype=bool),
+                      a_why=np.asarray(a_why, dtype=np.int64), b_why=np.asarray(b_why, dtype=np.int64))
 
 
 def flow_estimates(blocks: FlowBlocks, settings=FlowBalanceSettings()) -> list[FlowEstimate]:
     """The window fit after every block (what :class:`FlowBalance` returns, in order)."""
     st = settings
-    w = st.window_blocks()
+    w, wmax = st.window_blocks(), st.max_window_blocks()
     ok = np.stack([blocks.a_ok, blocks.b_ok], axis=1) if blocks.t.size else np.zeros((0, 2), bool)
+    if blocks.a_why is not None and blocks.t.size:
+        why = np.stack([blocks.a_why, blocks.b_why], axis=1)
+    else:
+        why = np.where(ok, 0, 1)
     out = []
     for j in range(blocks.t.size):
-        lo = max(0, j + 1 - w)
-        fit = _fit(blocks.y[lo:j + 1], blocks.s[lo:j + 1], blocks.c[lo:j + 1], ok[lo:j + 1], st)
-        out.append(_estimate(blocks.t[j], fit, j + 1 >= w, st))
+        lo = max(0, j + 1 - wmax)
+        fit, reason = _window_fit(blocks.y[lo:j + 1], blocks.s[lo:j + 1], blocks.c[lo:j + 1], ok[lo:j + 1],
+                                  why[lo:j + 1], st)
+        out.append(_estimate(blocks.t[j], fit, j + 1 >= w, st, reason))
     return out
 
 
@@ -411,7 +513,7 @@ class FlowBalance:
         self._count = 0  # samples since the restart
         self._level = {"y": None, "z": None}
         self._changed = {"y": 0, "z": 0}  # index of the last change (0: none, as the batch form)
-        self._rows = deque(maxlen=self.settings.window_blocks())
+        self._rows = deque(maxlen=self.settings.max_window_blocks())
         self._blocks = 0
 
     def push(self, t0, dt, u, sol_y, sol_z, x, p_a, p_b) -> list[FlowEstimate]:
@@ -451,9 +553,11 @@ class FlowBalance:
                 del v[:n]
             self._index += n
             rows = list(self._rows)
-            fit = _fit(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
-                       np.array([r[2] for r in rows]), np.array([(r[3], r[4]) for r in rows]), st)
-            out.append(_estimate(self._t_first + self._index * dt, fit, self._blocks >= st.window_blocks(), st))
+            fit, reason = _window_fit(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+                                      np.array([r[2] for r in rows]), np.array([(r[3], r[4]) for r in rows]),
+                                      np.array([(r[5], r[6]) for r in rows]), st)
+            out.append(_estimate(self._t_first + self._index * dt, fit, self._blocks >= st.window_blocks(), st,
+                                 reason))
         return out
 
 
@@ -552,3 +656,117 @@ def default_model() -> FlowBalanceModel:
     from importlib.resources import files
 
     return FlowBalanceModel.model_validate_json(files("eha.detection").joinpath(DEFAULT_MODEL_RESOURCE).read_text())
+
+
+class CommissioningError(ValueError):
+    """The commissioning records do not allow a self-calibration (with the reason)."""
+
+
+def _nuisance_rows(records, dt, st: FlowBalanceSettings):
+    """Regressors of the healthy balance ``y = (1-eta) q_p + k_lam dp + k_case (+-p) + g c`` per valid equation."""
+    bumped = st.model_copy(update={"K_m": st.K_m * 1.01})
+    cols = []
+    for r in records:
+        args = (r["u"], r["sol_y"], r["sol_z"], r["x"], r["p_a"], r["p_b"])
+        b1, b2 = flow_blocks(*args, dt, st), flow_blocks(*args, dt, bumped)
+        n = st.block_samples(dt)
+        p_a, p_b = np.asarray(r["p_a"], dtype=np.float64), np.asarray(r["p_b"], dtype=np.float64)
+        nb = b1.t.size
+        pa_m = p_a[:nb * n].reshape(nb, n).mean(axis=1)
+        pb_m = p_b[:nb * n].reshape(nb, n).mean(axis=1)
+        q_p = (b2.y - b1.y) / 0.01
+        for j, ok in ((0, b1.a_ok), (1, b1.b_ok)):
+            side = pa_m if j == 0 else -pb_m
+            cols.append(np.column_stack([b1.y[ok, j], -q_p[ok, j], (pa_m - pb_m)[ok], side[ok], b1.c[ok, j]]))
+    m = np.vstack(cols) if cols else np.zeros((0, 5))
+    return m[:, 0], m[:, 1:]
+
+
+def _nuisance_fit(y, a):
+    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    resid = y - a @ coef
+    return coef, float(resid @ resid / max(1, y.size - a.shape[1]))
+
+
+def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95, 1.0, 1.05, 1.1),
+               zeta_grid=(0.0, 0.7, 0.85, 1.0, 1.2),
+               max_cross_lpm_7mpa=1.5, max_half_diff_lpm=0.15, max_window_s=30.0, beta_ci_z=2.0, max_corr=0.95,
+               source="", created=None, **calibrate_kw) -> FlowBalanceModel:
+    """Self-calibration of the nuisance parameters from healthy operation on the rig, then the healthy bands.
+
+    From plate data and healthy records only, it identifies what plate data
+    get wrong and a healthy rig has: the pump's volumetric gain ``eta``
+    (``K_m V_d``), the motor's dynamics (first order, or a second-order drive:
+    a grid over ``tau_grid`` times the plate ``tau_m`` and ``zeta_grid``, least
+    residual), the healthy laminar cross-port flow of the
+    pump (``k_cross_lam``, per Pa of ``p_a - p_b``), the case drain of the
+    closed chamber (``k_case``) and the bulk modulus.  Pressure-sensor
+    offsets need no parameter: only pressure differences over time and
+    ``ssqrt(p_a - p_b)`` enter, and an offset of 0.03 MPa moves the latter by
+    under 1 % above 1.5 MPa.
+
+    Guard against absorbing a leak: the healthy cross flow is fitted as a
+    *laminar* term (gap flow, ∝ Δp/μ) while the leak is the turbulent
+    ``K_l ssqrt(Δp)``; and a leak present or growing during commissioning is
+    refused rather than absorbed: the cross flow must stay below
+    ``max_cross_lpm_7mpa`` (cross flow plus case drain of a closed chamber at
+    7 MPa; a healthy pump of 17.8 L/min loses a few per cent), and the fits of the
+    first and the second half of the records must agree within
+    ``max_half_diff_lpm`` (stated at ``dp_ref``).  Nuisance parameters are
+    constants on the time scale of a commissioning run (minutes), a leak that
+    develops there is not; after commissioning they are frozen, so a later
+    leak cannot drift into them.
+
+    Raises
+    ------
+    CommissioningError
+        If no valid equation is found, or a guard trips (with the figures).
+    """
+    records = list(records)
+    if not records:
+        raise CommissioningError("no commissioning records")
+    best = None
+    for f, z in ((f, z) for f in tau_grid for z in zeta_grid):
+        st = settings.model_copy(update={"tau_m": settings.tau_m * float(f), "motor_zeta": float(z)})
+        y, a = _nuisance_rows(records, dt, st)
+        if y.size < 20:
+            raise CommissioningError(f"only {y.size} valid block equations in the commissioning records")
+        coef, s2 = _nuisance_fit(y, a)
+        if best is None or s2 < best[0]:
+            best = (s2, st, coef)
+    _, st, coef = best
+    d_eta, k_lam, k_case, g = coef
+    eta = 1.0 + d_eta
+    # cross flow and case drain are nearly collinear (the closed chamber carries the pressure):
+    # the guard is on their sum, the healthy flow lost from a closed chamber at 7 MPa
+    cross_7 = (k_lam + k_case) * 7e6 * M3S_TO_LPM
+    if cross_7 > max_cross_lpm_7mpa:
+        raise CommissioningError(f"healthy cross flow {cross_7:.2f} L/min at 7 MPa exceeds {max_cross_lpm_7mpa} "
+                                 "L/min: more than a healthy pump leaks; check the rig for a leak")
+    # two halves of the records (in time) must agree: a growing leak would not
+    halves = []
+    for part in (0, 1):
+        recs = []
+        for r in records:
+            n = len(r["u"])
+            sl = slice(0, n // 2 + 1) if part == 0 else slice(n // 2, n)
+            recs.append({k: np.asarray(v)[sl] for k, v in r.items()})
+        y2, a2 = _nuisance_rows(recs, dt, st)
+        if y2.size < 10:
+            raise CommissioningError("too few valid equations in one half of the commissioning records")
+        c2, _ = _nuisance_fit(y2, a2)
+        dp = settings.dp_ref
+        # healthy cross flow at dp_ref, plus the pump-gain term at a typical 1 V of pump flow
+        halves.append(((c2[1] + c2[2]) * dp + c2[0] * st.K_m * st.V_d) * M3S_TO_LPM)
+    if abs(halves[1] - halves[0]) > max_half_diff_lpm:
+        raise CommissioningError(f"the cross flow changed by {halves[1] - halves[0]:+.3f} L/min between the halves "
+                                 "of commissioning (a leak developing?); not absorbed")
+    st = st.model_copy(update={"K_m": st.K_m * eta, "k_cross_lam": float(k_lam), "k_case": float(k_case),
+                               "max_window_s": max(max_window_s, st.window_s), "max_corr": max_corr})
+    if g > 0:
+        st = st.model_copy(update={"beta_nominal": float(1.0 / g)})
+    note = (f"commissioned: eta x{eta:.4f}, tau_m {st.tau_m:.4f} s, zeta {st.motor_zeta:g}, healthy cross flow + "
+            f"case drain {cross_7:.3f} L/min at 7 MPa, beta {st.beta_nominal / 1e6:.0f} MPa")
+    model = calibrate_flow_balance(records, dt, st, pump_gain=False, source=f"{source}; {note}" if source else note,
+                                   created=created, **calibrate_kw)
+    return model.model_copy(update={"beta_ci_z": beta_ci_z})
