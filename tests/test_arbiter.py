@@ -179,3 +179,46 @@ def test_latch_feeds_arbiter():
     arb = FuzzyArbiter()
     u = [arb(latch.step(0.1 * i, 0.1, 0.8, True).dof_set, 1.0, 3.0) for i in range(4)]
     assert u[:2] == [1.0, 1.0] and u[2] == pytest.approx(3.0) and u[3] == pytest.approx(3.0)
+
+
+def test_latch_track_intermittent_latches_the_median_of_the_hold():
+    # 5 s on / 5 s off at the detector's 0.5 s cadence, with a window-averaged DoF that
+    # alternates between two levels: the thesis latch takes the phase at the hold's end.
+    dofs = [0.8 if (k // 10) % 2 == 0 else 0.3 for k in range(80)]
+    ends = {}
+    for mode in ("thesis", "track"):
+        for shift in range(0, 20, 3):
+            latch = DofLatch(hold_s=20.0, severity=mode)
+            for k, d in enumerate(dofs[shift:] + dofs[:shift]):
+                st = latch.step(k * 0.5, 0.5, d, True)
+            ends.setdefault(mode, set()).add(round(st.dof_set, 6))
+    assert len(ends["thesis"]) == 2  # 0.3 or 0.8 depending on the phase
+    assert ends["track"] == {0.55}  # the median of the hold, whatever the phase
+
+
+def test_latch_track_follows_a_growing_fault_and_never_falls():
+    latch = DofLatch(hold_s=20.0, severity="track")
+    t = 0.0
+    sets = []
+    for k in range(600):  # DoF ramps 0 -> 0.9 over 300 s
+        d = 0.9 * k / 600
+        st = latch.step(t, 0.5, d, d > 0.05)
+        t += 0.5
+        sets.append(st.dof_set)
+    assert st.latched and not st.detector_dormant
+    # the latched value stays within one hold (20 s = 0.06 DoF) plus the raise margin of the indication
+    assert sets[-1] > 0.7
+    assert all(b >= a for a, b in zip(sets, sets[1:]))
+    st = latch.step(t, 0.5, 0.1, True)
+    assert st.dof_set == sets[-1]
+    latch.maintenance_done()
+    assert latch.state.dof_set == 0.0 and not latch.state.latched
+
+
+def test_latch_thesis_mode_unchanged():
+    latch = DofLatch(hold_s=1.0)
+    for k in range(4):
+        st = latch.step(k * 0.5, 0.5, 0.2 + 0.1 * k, True)
+    assert st.latched and st.dof_set == pytest.approx(0.3) and st.detector_dormant
+    with pytest.raises(ValueError):
+        DofLatch(severity="other")

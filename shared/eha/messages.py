@@ -172,6 +172,11 @@ class FaultStatus(Sample):
     dormant: bool = False
     method: Literal["fractal", "flow_balance"] = Field(
         default="fractal", description="detector that produced the status: fractal/wavelet DoF or flow balance")
+    decidable: bool = Field(
+        default=True, description="False when the detector cannot decide at t (no silent blindness); see reason")
+    reason: str = Field(default="", description="why the detector cannot decide (empty when decidable)")
+    decidable_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
+        default=1.0, description="share of this detector's decisions since its start that were decidable")
 
 
 class PlantTruth(Sample):

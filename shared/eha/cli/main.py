@@ -81,6 +81,8 @@ app.add_typer(secure_cmd.app, name="secure")
 from eha.cli import dashboard_cmd  # noqa: E402
 app.command()(dashboard_cmd.dashboard)
 app.command()(dashboard_cmd.watch)
+from eha.cli import validate_cmd  # noqa: E402
+app.add_typer(validate_cmd.app, name="validate")
 
 
 def _placeholders(command) -> None:

@@ -189,10 +189,25 @@ class DofLatch:
     """The DoF_set latch of section 5.4.2 as a pure state machine.
 
     A fault indication (``detected`` and ``dof > 0``) that lasts
-    continuously for ``hold_s`` seconds latches ``dof_set`` to the DoF of the
-    sample that completes the hold; any sample without indication restarts
-    the timer.  Once latched, inputs are ignored, ``dof_set`` is held and the
-    detector is asked to stay dormant until :meth:`maintenance_done`.
+    continuously for ``hold_s`` seconds latches ``dof_set``; any sample
+    without indication restarts the timer.  Once latched, ``dof_set`` is held
+    until :meth:`maintenance_done`.
+
+    ``severity`` chooses what is latched:
+
+    ``"thesis"`` (default)
+        the DoF of the sample that completes the hold; the detector is then
+        asked to stay dormant and later inputs are ignored (section 5.4.2).
+    ``"track"``
+        the severity rule of issue 13: the latched DoF is the *median* DoF
+        of the hold (so an intermittent fault latches what it indicated
+        over the hold, not the phase it happened to be in at its end), and
+        the detector stays active: an indication whose median over a further
+        continuous ``hold_s`` exceeds ``dof_set`` by more than ``raise_by``
+        raises ``dof_set`` to it (a growing fault is followed, with the
+        latch's own delay).  ``dof_set`` never falls before maintenance: a
+        fault does not heal, and the fault-tolerant controller must not be
+        withdrawn on a transient low reading.
 
     A call ``step(t, dt, ...)`` reports the indication over ``[t, t + dt)``,
     so indications at ``t = 0, dt, ..., hold_s - dt`` latch on the last of
@@ -202,16 +217,23 @@ class DofLatch:
     ----------
     hold_s : float
         Required continuous indication in seconds (thesis: 20 s).
+    severity : {"thesis", "track"}
+    raise_by : float
+        ``"track"``: relative excess over ``dof_set`` that raises it.
     """
 
     #: Absolute tolerance in seconds on the accumulated hold time, so that
     #: ``hold_s / dt`` samples latch despite float rounding of ``sum(dt)``.
     TIME_TOL = 1e-9
 
-    def __init__(self, hold_s: float = 20.0) -> None:
+    def __init__(self, hold_s: float = 20.0, severity: str = "thesis", raise_by: float = 0.25) -> None:
         if not (np.isfinite(hold_s) and hold_s > 0):
             raise ValueError(f"hold_s must be positive and finite, got {hold_s}")
+        if severity not in ("thesis", "track"):
+            raise ValueError(f"severity must be 'thesis' or 'track', got {severity!r}")
         self.hold_s = float(hold_s)
+        self.severity = severity
+        self.raise_by = float(raise_by)
         self.maintenance_done()
 
     def step(self, t: float, dt: float, dof: float, detected: bool) -> LatchState:
@@ -221,23 +243,36 @@ class DofLatch:
         """
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive and finite, got {dt}")
-        if not self._latched:
-            if detected and np.isfinite(dof) and dof > 0.0:
-                self._held += dt
-                if self._held >= self.hold_s - self.TIME_TOL:
+        track = self.severity == "track"
+        if self._latched and not track:
+            return self.state
+        if detected and np.isfinite(dof) and dof > 0.0:
+            self._held += dt
+            if track:
+                self._hold_dofs.append(float(dof))
+            if self._held >= self.hold_s - self.TIME_TOL:
+                level = float(np.median(self._hold_dofs)) if track else float(dof)
+                if not self._latched:
                     self._latched = True
-                    self._dof_set = float(dof)
-            else:
-                self._held = 0.0
+                    self._dof_set = level
+                elif level > self._dof_set * (1.0 + self.raise_by):
+                    self._dof_set = level
+                if track:  # the next hold starts afresh
+                    self._held = 0.0
+                    self._hold_dofs = []
+        else:
+            self._held = 0.0
+            self._hold_dofs = []
         return self.state
 
     @property
     def state(self) -> LatchState:
         """Current state without advancing."""
-        return LatchState(self._latched, self._dof_set, self._latched, self._held)
+        return LatchState(self._latched, self._dof_set, self._latched and self.severity == "thesis", self._held)
 
     def maintenance_done(self) -> None:
         """Clear the latch after repair: DoF_set = 0, detector re-activated."""
         self._latched = False
         self._dof_set = 0.0
         self._held = 0.0
+        self._hold_dofs: list[float] = []

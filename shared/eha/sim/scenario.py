@@ -137,6 +137,9 @@ class DetectionSpec(BaseModel):
         None, description="FlowBalanceModel or DegreeOfFault JSON (by method); None: packaged simulated rig")
     chunk: int = Field(512, ge=16, le=65536, description="samples per loop chunk")
     hold_s: float = Field(20.0, gt=0.0, description="DoF_set latch hold")
+    latch_severity: Literal["thesis", "track"] = Field(
+        "thesis", description="thesis: latch the DoF at the end of the hold; track: the hold's median, raised "
+        "while the fault grows (eha.control.arbiter.DofLatch)")
 
 
 class ScenarioSpec(BaseModel):
@@ -306,7 +309,7 @@ def _run_one(spec: ScenarioSpec, load: float, ref: np.ndarray,
         decision = FaultDecision(model)
         cond = SignalConditioner(model.signal, dt)
         col = _INPUT_COLUMN[cond.column]
-    latch = DofLatch(det.hold_s)
+    latch = DofLatch(det.hold_s, severity=det.latch_severity)
     chunks, dof_t, dof, detected = [], [], [], []
     latch_t = float("nan")
     n_fed = 0  # samples given to the detector so far

@@ -103,6 +103,8 @@ class FlowMonitor:
         self._next_seq = None  # row seq expected next by the estimate
         self._t_start = None  # time of the first row since the restart
         self._out_seq = 0
+        self.decisions = 0  # decisions published, and how many of them were decidable
+        self.decidable = 0
 
     def push(self, source: str, dt: float, samples: FlowRows) -> list[FaultStatus]:
         """Samples of one ``source`` and ``dt`` in order of arrival; one status per completed block.
@@ -165,13 +167,16 @@ class FlowMonitor:
 
     def _status(self, est, r) -> FaultStatus:
         self._out_seq += 1
+        self.decisions += 1
+        self.decidable += int(r.ready)
         ind = {"leak_lpm": r.leak_lpm, "bulk_modulus_mpa": r.beta / 1e6, "rows": float(est.rows)}
         msg = FaultStatus(
             source=self.name, seq=self._out_seq, t=r.t, dof=r.dof, dof_sigma=0.0, dof_l=0.0, dof_4=0.0,
             indicators={k: float(v) for k, v in ind.items() if np.isfinite(v)},
             detected=r.detected, fault_type=r.fault_type, confidence=r.confidence,
             window_t0=max(self._t_start, r.t - self.model.settings.window_s), window_t1=r.t,
-            dormant=False, method="flow_balance")
+            dormant=False, method="flow_balance", decidable=r.ready, reason=r.reason,
+            decidable_fraction=self.decidable / self.decisions)
         self.last = msg
         return msg
 

@@ -180,7 +180,8 @@ class FaultMonitor:
             dof_l=r.dof_l, dof_4=r.dof_4,
             indicators={k: v for k, v in zip(INDICATOR_NAMES, r.indicators) if np.isfinite(v)},
             detected=r.detected, fault_type="unknown" if r.detected else "none", confidence=0.0,
-            window_t0=r.t0 if np.isfinite(r.t0) else r.t, window_t1=r.t1, dormant=False)
+            window_t0=r.t0 if np.isfinite(r.t0) else r.t, window_t1=r.t1, dormant=False,
+            decidable=bool(r.ready), reason="" if r.ready else "warming up (fractal and wavelet windows filling)")
         self.last = msg
         return msg
 

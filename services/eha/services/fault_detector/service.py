@@ -210,6 +210,8 @@ class FaultDetectorService(Service):
         for status in out:
             self.publish(self.keys.fault_dof, status)
         self.count("published", len(out))
+        # decidable fraction = 1 - undecidable / published (also in every FaultStatus)
+        self.count("undecidable", sum(not s.decidable for s in out))
 
     def _checked(self, key, model_cls, payload):
         """Decoded sample, or None (malformed: counted by the decoder; implausible: ``bad_samples``)."""

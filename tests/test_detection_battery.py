@@ -1,0 +1,87 @@
+"""Battery on truth-model rigs (smallest configuration) and the flow balance's self-calibration."""
+
+import numpy as np
+import pytest
+
+from eha.detection.battery import (
+    COMMISSION_CLASSES,
+    COMMISSION_SEED0,
+    NOISE_SEED0,
+    CaseSpec,
+    commission_rig,
+    run_case,
+    simulate_case,
+    summarise,
+    tables,
+    true_leak,
+)
+from eha.detection.flow_balance import (
+    CommissioningError,
+    FlowBalance,
+    FlowBalanceSettings,
+    commission,
+    default_model,
+    flow_blocks,
+    flow_estimates,
+)
+from eha.sim.closed_loop import T_PA_MEAS, T_PB_MEAS, T_SOL_Y, T_SOL_Z, T_U, T_X_MEAS
+
+
+def _record(spec):
+    tr, _ = simulate_case(spec)
+    return dict(u=tr[:, T_U], sol_y=tr[:, T_SOL_Y] > 0.5, sol_z=tr[:, T_SOL_Z] > 0.5, x=tr[:, T_X_MEAS],
+                p_a=tr[:, T_PA_MEAS], p_b=tr[:, T_PB_MEAS])
+
+
+def test_battery_smallest_configuration():
+    cases = [CaseSpec(0, "four-pulse", 0, "none", 0.0, 0.0, 30.0, NOISE_SEED0),
+             CaseSpec(0, "four-pulse", 0, "leak", 7.0, 10.0, 40.0, NOISE_SEED0 + 1)]
+    res = [run_case(c) for c in cases]
+    s = summarise(res)
+    assert s["healthy"]["hours"] == pytest.approx(30.0 / 3600.0)
+    assert s["faults"]["leak 7"]["detected"] > 0.9
+    assert s["faults"]["leak 7"]["misattributed"] == 0
+    assert 0.0 < s["classes"]["four-pulse"]["decidable"] <= 1.0
+    # every undecidable decision says why
+    assert all(r for c in res for r in c.reason[~c.ready])
+    assert "| four-pulse |" in tables(s)
+
+
+def test_true_leak_schedules():
+    t = np.array([0.0, 10.0, 14.9, 15.0, 160.0, 400.0])
+    assert list(true_leak("intermittent", 7.0, 10.0, t)) == [0.0, 7.0, 7.0, 0.0, 0.0 if (150 // 5) % 2 else 7.0,
+                                                             0.0 if (390 // 5) % 2 else 7.0]
+    g = true_leak("growing", 7.0, 10.0, t)
+    assert g[0] == 0.0 and g[-1] == 7.0 and g[4] == pytest.approx(7.0 * 150 / 300)
+
+
+def test_commissioning_learns_the_rig_and_refuses_a_growing_leak():
+    model, note = commission_rig(3)
+    assert model is not None, note
+    assert model.settings.k_cross_lam > 0.0 and model.settings.max_window_s > model.settings.window_s
+    # the same commissioning runs with a leak growing 0 -> 7 L/min over 300 s from their start
+    # (up to 1.9 L/min at their end): refused, not absorbed into the healthy cross flow
+    growing = [_record(CaseSpec(3, cls, j, "growing", 7.0, 0.0, 80.0, COMMISSION_SEED0 + 30 + j))
+               for j, cls in enumerate(COMMISSION_CLASSES)]
+    with pytest.raises(CommissioningError):
+        commission(growing, 1e-3, FlowBalanceSettings())
+
+
+def test_stream_equals_batch_with_commissioned_settings():
+    rec = _record(CaseSpec(1, "joystick", 0, "leak", 1.2, 10.0, 40.0, 30_950))
+    st = default_model().settings.model_copy(update=dict(max_window_s=30.0, k_cross_lam=3e-13, k_case=1e-13,
+                                                         motor_zeta=0.9, max_corr=0.95))
+    cols = (rec["u"], rec["sol_y"], rec["sol_z"], rec["x"], rec["p_a"], rec["p_b"])
+    batch = flow_estimates(flow_blocks(*cols, 1e-3, st), st)
+    fb = FlowBalance(st)
+    stream = []
+    rng = np.random.default_rng(0)
+    i = 0
+    while i < cols[0].size:
+        n = int(rng.integers(1, 3000))
+        stream += fb.push(i * 1e-3, 1e-3, *(c[i:i + n] for c in cols))
+        i += n
+    assert len(stream) == len(batch)
+    for a, b in zip(stream, batch):
+        assert a.ready == b.ready and a.reason == b.reason and a.rows == b.rows
+        assert a.leak_lpm == pytest.approx(b.leak_lpm, rel=1e-9, abs=1e-12, nan_ok=True)
