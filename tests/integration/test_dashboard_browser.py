@@ -1,0 +1,262 @@
+"""The dashboard in a real browser: headless Chromium (Debian's package) driven by Playwright.
+
+One lock-step rig (simulator, controller, flow-balance fault detector,
+recorder) and two dashboards: read-only (the default) and ``operator=true``.
+The page's numbers are compared with the messages on the bus by their sample
+seq; a leak injected *through the page* must reach the simulator, raise the
+page's leak estimate above its threshold and produce the latch event (the
+controller's latch hold is shortened to 3 s for this test: its default, 20 s,
+is a setting, not weakened).  ``.ci/run`` installs Chromium when it is absent.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from eha.client import request
+from eha.messages import ControlStatus, FaultStatus, PlantTruth, SensorSample
+
+from .conftest import free_port
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+CHROMIUM = "/usr/bin/chromium"
+if not os.access(CHROMIUM, os.X_OK):
+    pytest.skip(f"{CHROMIUM} missing (apt-get install chromium; .ci/run installs it)", allow_module_level=True)
+
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def screenshots(tmp_path_factory) -> Path:
+    """Where the screenshot goes: ``EHA_SCREENSHOT_DIR`` if set (docs/dashboard.md), else a temporary directory."""
+    where = os.environ.get("EHA_SCREENSHOT_DIR")
+    return Path(where) if where else tmp_path_factory.mktemp("screenshots")
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    with playwright_api.sync_playwright() as pw:
+        context = pw.chromium.launch_persistent_context(
+            str(tmp_path_factory.mktemp("chromium-profile")), executable_path=CHROMIUM, headless=True, args=ARGS,
+            viewport={"width": 1500, "height": 1000})
+        try:
+            yield context
+        finally:
+            context.close()
+
+
+def start_dashboard(rig, instance: str, operator: bool) -> str:
+    port = free_port()
+    rig.start("dashboard", f"instance={instance}", f"http=127.0.0.1:{port}", f"operator={str(operator).lower()}",
+              "status_period_s=0.5", wait=False)
+    proc = rig.procs.pop("dashboard")
+    rig.procs[instance] = proc
+    rig.wait_alive(instance, proc)
+    return f"http://127.0.0.1:{port}"
+
+
+@pytest.fixture(scope="module")
+def readonly(rig):
+    return start_dashboard(rig, "dash-ro", operator=False)
+
+
+def test_page_opened_while_no_rig_runs_says_so(readonly, browser):
+    page = browser.new_page()
+    page.goto(readonly)
+    banner = page.locator("#norig")
+    banner.wait_for(state="visible", timeout=10_000)
+    assert "No rig is running" in banner.inner_text()
+    assert page.locator("#conn").inner_text() == "live"
+    page.close()
+
+
+@pytest.fixture(scope="module")
+def system(rig, readonly, tmp_path_factory):
+    # Started together (their imports overlap), then each waited for.
+    # A generous lock-step wait: on a loaded CI machine a 1 s stall would trip the guard and end the run.
+    rig.start("simulator", "timing=lockstep", "seed=5", "lockstep_timeout_s=10", wait=False)
+    rig.start("controller", "loop.latch_hold_s=3.0", wait=False)
+    rig.start("fault-detector", "method=flow_balance", "batch_s=0.01", wait=False)
+    rig.start("recorder", wait=False)
+    operator = start_dashboard(rig, "dash-op", operator=True)
+    for name in ("simulator", "controller", "fault-detector", "recorder"):
+        rig.wait_alive(name, rig.procs[name])
+    status = rig.collect(rig.keys.control_status, ControlStatus)
+    raw = rig.collect(rig.keys.sensor_raw, SensorSample)
+    dof = rig.collect(rig.keys.fault_dof, FaultStatus)
+    truth = rig.collect(rig.keys.sim_truth, PlantTruth)
+    assert request(rig.session, rig.keys.command("sim", "load"), {"mass": 163.0}).ok
+    ack = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump*10"}, timeout=5.0)
+    assert ack.ok, ack.message
+    try:
+        yield {"readonly": readonly, "operator": operator, "status": status, "raw": raw, "dof": dof,
+               "truth": truth}
+    finally:
+        request(rig.session, rig.keys.command("control", "stop"), {})
+        for c in (status, raw, dof, truth):
+            c.close()
+
+
+def shown(page, element: str) -> tuple[str, int]:
+    """Text and sample seq of a value on the page, read together."""
+    got = page.evaluate("(id) => { const e = document.getElementById(id); return [e.textContent, e.dataset.seq]; }",
+                        element)
+    return got[0], int(got[1]) if got[1] not in (None, "") else -1
+
+
+def by_seq(collector, seq: int, source: str | None = None):
+    for m in reversed(collector.snapshot()):
+        if m.seq == seq and (source is None or m.source == source):
+            return m
+    raise AssertionError(f"no bus message with seq {seq}")
+
+
+def test_values_change_and_agree_with_the_bus(system, browser):
+    page = browser.new_page()
+    page.goto(system["readonly"])
+    page.wait_for_function("() => document.getElementById('val-velocity').dataset.seq !== undefined", timeout=20_000)
+    page.wait_for_function("() => /^-?[0-9.]+$/.test(document.getElementById('val-leak').textContent)",
+                           timeout=40_000)
+    assert page.locator("#norig").is_hidden()
+    # Healthy, the flow balance's DoF is 0 throughout and its leak estimate changes every 0.5 s of sample
+    # time (slow on a loaded machine): both must agree here; their change is asserted in the leak test.
+    seen = {"velocity": set(), "p_a": set(), "p_b": set()}
+    deadline = time.monotonic() + 30.0
+    while min(len(v) for v in seen.values()) < 2 and time.monotonic() < deadline:
+        text, seq = shown(page, "val-velocity")
+        assert text == f"{by_seq(system['status'], seq).velocity:+.4f}"
+        seen["velocity"].add(text)
+        for key in ("p_a", "p_b"):
+            text, seq = shown(page, f"val-{key}")
+            assert text == f"{getattr(by_seq(system['raw'], seq), key) / 1e6:.3f}"
+            seen[key].add(text)
+        text, seq = shown(page, "val-dof")
+        assert text == f"{by_seq(system['dof'], seq, 'fault-detector').dof:.3f}"
+        text, seq = shown(page, "val-leak")
+        leak = by_seq(system["dof"], seq, "fault-detector").indicators.get("leak_lpm")  # absent: not estimable
+        assert text == ("–" if leak is None else f"{leak:.2f}")
+        time.sleep(0.3)
+    assert min(len(v) for v in seen.values()) >= 2, (seen, page.locator("#events").inner_text())
+    page.close()
+
+
+def test_read_only_page_has_no_action(system, browser):
+    page = browser.new_page()
+    page.goto(system["readonly"])
+    page.wait_for_function("() => document.getElementById('val-velocity').dataset.seq !== undefined", timeout=20_000)
+    assert page.locator("#role").inner_text() == "read-only"
+    assert page.locator("[data-action], input, form, textarea, select").count() == 0
+    assert page.locator("#actions").is_hidden()
+    # The only buttons change the view (window, pause), never the rig.
+    labels = sorted(page.locator("button:visible").all_inner_texts())
+    assert labels == sorted(["10 s", "60 s", "10 min", "pause view"])
+    # Nor does the server accept an action from anyone else.
+    req = urllib.request.Request(system["readonly"] + "/api/action", method="POST",
+                                 data=json.dumps({"action": "arm"}).encode(),
+                                 headers={"Content-Type": "application/json"})
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(req, timeout=5)
+    err.value.close()
+    assert err.value.code == 403
+    page.close()
+
+
+def act(page, action: str, **fields) -> str:
+    for name, value in fields.items():
+        page.locator(f"[data-action={action}]").locator("xpath=..").locator(f"input[name={name}]").fill(str(value))
+    page.click(f"[data-action={action}]")
+    dialog = page.locator("#confirm")
+    dialog.wait_for(state="visible", timeout=5_000)
+    page.click("#confirm-yes")
+    page.wait_for_function("() => { const a = document.getElementById('ack');"
+                           " return a.dataset.ok !== undefined && !a.textContent.includes('waiting'); }",
+                           timeout=10_000)
+    text = page.locator("#ack").inner_text()
+    page.evaluate("() => { delete document.getElementById('ack').dataset.ok; }")
+    return text
+
+
+def test_operator_refusal_is_shown(system, browser):
+    page = browser.new_page()
+    page.goto(system["operator"])
+    page.locator("[data-action=record_stop]").wait_for(timeout=30_000)
+    # Cancelling the confirmation sends nothing.
+    page.click("[data-action=record_stop]")
+    page.click("#confirm-no")
+    assert page.locator("#ack").is_hidden()
+    text = act(page, "record_stop")
+    assert text == "REFUSED by recorder: not recording"
+    page.close()
+
+
+def test_leak_injected_through_the_page_is_detected_and_latched(system, browser, screenshots, rig):
+    page = browser.new_page()
+    page.goto(system["operator"])
+    # Inject once the detector's window holds healthy blocks, as an operator would.
+    page.wait_for_function("() => /^-?[0-9.]+$/.test(document.getElementById('val-leak').textContent)",
+                           timeout=40_000)
+    threshold = float(page.locator("#val-threshold").inner_text())
+    assert threshold > 0
+    assert float(page.locator("#val-leak").inner_text()) < threshold
+    dof_before, seq = shown(page, "val-dof")
+    text = act(page, "inject_leakage", lpm=7)
+    assert text.startswith("acknowledged by simulator: leakage applied")
+    # It reached the simulator: the plant's leakage coefficient is no longer zero.
+    system["truth"].wait_for(lambda xs: xs and xs[-1].leakage_coeff > 0.0, 10.0)
+    page.wait_for_function(f"() => parseFloat(document.getElementById('val-leak').textContent) > {threshold}",
+                           timeout=45_000)
+    page.locator("#events li[data-kind=fault]", has_text="fault detected").first.wait_for(timeout=30_000)
+    page.locator("#events li[data-kind=latch]", has_text="latch closed").first.wait_for(timeout=30_000)
+    assert page.locator("#val-latch").inner_text().startswith("closed, DoF_set")
+    dof_after, seq = shown(page, "val-dof")
+    assert float(dof_after) > float(dof_before)
+    assert dof_after == f"{by_seq(system['dof'], seq, 'fault-detector').dof:.3f}"
+    page.click("button[data-window='60']")  # the detector's trace since before the injection
+    page.wait_for_timeout(500)
+    screenshots.mkdir(parents=True, exist_ok=True)
+    shot = screenshots / "dashboard-leak.png"
+    page.screenshot(path=str(shot), full_page=True)
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 10_000
+    page.close()
+    assert request(rig.session, rig.keys.command("sim", "fault"), {"kind": "clear"}).ok
+
+
+def test_a_stopped_service_shows_gone_within_2_s(system, browser, rig):
+    page = browser.new_page()
+    page.goto(system["readonly"])
+    row = page.locator("#svc-recorder")
+    row.wait_for(timeout=30_000)
+    assert row.get_attribute("data-alive") == "true"
+    # The clock starts when the token's deletion reaches the bus (here: the hub's own liveliness
+    # subscriber), so the figure is the dashboard's and the page's, not the recorder's shutdown.
+    gone_at: list[float] = []
+
+    def on_token(sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE and str(sample.key_expr) == rig.keys.alive("recorder"):
+            gone_at.append(time.monotonic())
+
+    sub = rig.session.liveliness().declare_subscriber(rig.keys.alive("recorder"), on_token)
+    try:
+        stopping = time.monotonic()
+        rig.stop("recorder")
+        page.wait_for_function("() => document.getElementById('svc-recorder').dataset.alive === 'false'",
+                               timeout=10_000)
+        shown_at = time.monotonic()
+    finally:
+        sub.undeclare()
+    assert gone_at, "the hub never saw the recorder's token go"
+    latency = shown_at - gone_at[0]
+    print(f"service gone: bus -> page {latency:.2f} s")
+    assert latency <= 2.0, f"bus -> page {latency:.2f} s (SIGTERM -> bus {gone_at[0] - stopping:.2f} s)"
+    events = page.locator("#events").inner_text()
+    assert "recorder gone" in events, events
+    page.close()
