@@ -319,7 +319,8 @@ class Soak:
             return {"aborted": aborted, "stop_reason": getattr(stop, "message", str(stop))[:80],
                     "consistent": consistent}
         finally:
-            subprocess.run(["umount", str(mnt)], capture_output=True)
+            if subprocess.run(["umount", str(mnt)], capture_output=True).returncode != 0:
+                subprocess.run(["umount", "-l", str(mnt)], capture_output=True)  # still busy: detach it
             self.record()
 
     @staticmethod
