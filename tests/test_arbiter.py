@@ -222,3 +222,29 @@ def test_latch_thesis_mode_unchanged():
     assert st.latched and st.dof_set == pytest.approx(0.3) and st.detector_dormant
     with pytest.raises(ValueError):
         DofLatch(severity="other")
+
+
+def test_latch_undecidable_time_pauses_and_counts_only_when_the_fault_is_seen_again():
+    dt = 0.5
+    latch = DofLatch(hold_s=4.0)
+    for _ in range(2):
+        latch.step(0.0, dt, 0.8, True)  # 1 s seen
+    for _ in range(4):
+        st = latch.step(0.0, dt, 0.0, False, decidable=False)  # 2 s unseen: neither clears nor latches
+        assert not st.latched and st.held_s == pytest.approx(1.0)
+    st = latch.step(0.0, dt, 0.8, True)  # seen again: the unseen 2 s count, 3.5 s in all
+    assert st.held_s == pytest.approx(3.5) and not st.latched
+    assert latch.step(0.0, dt, 0.8, True).latched  # 4 s: latched on a decided indication
+
+    fresh = DofLatch(hold_s=4.0)
+    fresh.step(0.0, dt, 0.8, True)
+    for _ in range(20):
+        fresh.step(0.0, dt, 0.0, False, decidable=False)
+    st = fresh.step(0.0, dt, 0.0, False)  # decided healthy: the unseen time is dropped with the hold
+    assert st.held_s == 0.0 and not st.latched
+    assert fresh.step(0.0, dt, 0.8, True).held_s == pytest.approx(dt)
+
+    blind = DofLatch(hold_s=1.0)
+    for _ in range(100):  # undecidable from the start: never latches, holds nothing
+        st = blind.step(0.0, dt, 0.9, True, decidable=False)
+    assert not st.latched and st.held_s == 0.0

@@ -29,7 +29,7 @@ from pydantic import ValidationError
 from . import __version__
 from .codec import Decoder, decode_strict, encode
 from .hops import HopTrace
-from .keys import Keys
+from .keys import LOSSLESS_STREAMS, Keys
 from .messages import Ack, Message, Request, ServiceStatus
 from .sanity import REQUEST_PAYLOAD_LIMIT, SAMPLE_PAYLOAD_LIMIT
 from .settings import ServiceSettings
@@ -187,7 +187,12 @@ class Service:
         pub = self._publishers.get(key)
         if pub is None:
             # express: send at once instead of waiting to batch (a loop wants latency, not throughput)
-            pub = self._publishers[key] = self.session.declare_publisher(key, express=True)
+            options: dict[str, Any] = {"express": True}
+            if any(key == self.keys._k(*suffix.split("/")) for suffix in LOSSLESS_STREAMS):
+                import zenoh
+
+                options["congestion_control"] = zenoh.CongestionControl.BLOCK
+            pub = self._publishers[key] = self.session.declare_publisher(key, **options)
         pub.put(encode(message))
 
     def command(self, domain: str, verb: str, handler: Callable[[Request], Ack]) -> None:

@@ -341,7 +341,7 @@ def up(
     ctx: typer.Context,
     profile: str = typer.Option("dig-and-dump*5", help="reference profile (NAME or NAME*REPEATS) or a CSV path"),
     controller: str = typer.Option("ftc", help="pid | fopid | ftc (healthy/faulty FOPIDs blended by the DoF)"),
-    timing: str = typer.Option("realtime", help="simulator timing: realtime | lockstep | free"),
+    timing: str = typer.Option("paced", help="simulator timing: paced (waits for each command, never ahead of the wall clock) | realtime (the wall clock rules; a late command is held) | lockstep | free"),
     rate: float = typer.Option(1000.0, min=10.0, max=5000.0, help="sample rate [Hz]"),
     load: float = typer.Option(0.0, min=0.0, max=367.0, help="load mass [kg]"),
     seed: int = typer.Option(0, min=0, help="sensor noise seed"),
@@ -373,8 +373,8 @@ def up(
     from eha.zenoh_config import hub_settings
 
     tgt = target(ctx)
-    if timing not in ("realtime", "lockstep", "free"):
-        raise typer.BadParameter("timing must be realtime, lockstep or free")
+    if timing not in ("realtime", "paced", "lockstep", "free"):
+        raise typer.BadParameter("timing must be realtime, paced, lockstep or free")
     if controller not in ("pid", "fopid", "ftc"):
         raise typer.BadParameter("controller must be pid, fopid or ftc")
     if plant not in ("design", "truth"):
@@ -442,6 +442,7 @@ def up(
                 trace.add(msg)
 
     interrupted = False
+    run_wall_s: float | None = None
     previous_handlers = _stop_on_sigterm()
     try:
         # A secure session authenticates as one role: under --secure every service has its own process.
@@ -477,6 +478,7 @@ def up(
         pending = list(schedule)
         last_print = 0.0
         tty = sys.stdout.isatty()
+        run_wall_start = time.monotonic()
         while not trace.done.is_set():
             time.sleep(0.05)
             drain()
@@ -498,6 +500,7 @@ def up(
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if dead:
                 fail(f"\n{', '.join(dead)} exited; see {log_dir}")
+        run_wall_s = time.monotonic() - run_wall_start
         sub.undeclare()
     except KeyboardInterrupt:
         interrupted = True
@@ -538,6 +541,10 @@ def up(
         typer.echo(f"  sim_behind     {behind} of {steps} periods ({100.0 * behind / steps:.3f} %): the "
                    f"simulator fell behind real time itself; "
                    f"{sim_counters.get('late_commands_simulator_behind', 0)} commands missed those deadlines")
+    if run_wall_s is not None and math.isfinite(summary.get("duration_s", math.nan)):
+        # Paced timing stretches simulated time on a busy machine instead of stepping without a command.
+        typer.echo(f"  wall time              {run_wall_s:.2f} s for {summary['duration_s']:.2f} s simulated "
+                   f"(real-time factor {summary['duration_s'] / run_wall_s:.2f})")
     typer.echo(f"  logs in {log_dir}")
     if trace.note or not math.isfinite(summary.get("rmse_m_s", math.nan)):
         raise typer.Exit(1)

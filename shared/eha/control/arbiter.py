@@ -236,18 +236,29 @@ class DofLatch:
         self.raise_by = float(raise_by)
         self.maintenance_done()
 
-    def step(self, t: float, dt: float, dof: float, detected: bool) -> LatchState:
+    def step(self, t: float, dt: float, dof: float, detected: bool, decidable: bool = True) -> LatchState:
         """Feed one detector decision covering ``[t, t + dt)``.
 
         ``t`` is accepted for the common interface; timing uses ``dt`` only.
+        ``decidable=False`` is a live detector saying it cannot see (valve
+        settling, check-valve port open, too little excitation): such time
+        neither clears a running indication nor latches by itself; it counts
+        towards the hold only when the next decided sample indicates the fault
+        again (a leak does not heal while it cannot be observed), and is
+        dropped when the next decided sample is healthy.
         """
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive and finite, got {dt}")
         track = self.severity == "track"
         if self._latched and not track:
             return self.state
+        if not decidable:
+            if self._held > 0.0:
+                self._unseen += dt
+            return self.state
         if detected and np.isfinite(dof) and dof > 0.0:
-            self._held += dt
+            self._held += self._unseen + dt
+            self._unseen = 0.0
             if track:
                 self._hold_dofs.append(float(dof))
             if self._held >= self.hold_s - self.TIME_TOL:
@@ -262,6 +273,7 @@ class DofLatch:
                     self._hold_dofs = []
         else:
             self._held = 0.0
+            self._unseen = 0.0
             self._hold_dofs = []
         return self.state
 
@@ -275,4 +287,5 @@ class DofLatch:
         self._latched = False
         self._dof_set = 0.0
         self._held = 0.0
+        self._unseen = 0.0
         self._hold_dofs: list[float] = []

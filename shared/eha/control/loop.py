@@ -233,16 +233,19 @@ class VelocityLoop:
             fopid_rebase(*c.kernel_data, st)
 
     def step(self, t: float, dt: float, x: float, p_a: float, p_b: float, *, command: float = 0.0,
-             joystick: float = 0.0, dof: float = 0.0, detected: bool = False) -> LoopOutput:
+             joystick: float = 0.0, dof: float = 0.0, detected: bool = False,
+             decidable: bool = True) -> LoopOutput:
         """One sample at time ``t``: measured position ``x`` [m], pressures [Pa].
 
         ``command`` is the profile value at ``t`` (V in ``input`` mode, m/s in
         ``reference`` mode); ``joystick`` is in [-1, 1]; ``dof``/``detected``
-        are the detector's latest output, fed to the DoF_set latch.
+        are the detector's latest output, fed to the DoF_set latch, and
+        ``decidable`` whether that output is a decision at all (see
+        :meth:`~eha.control.arbiter.DofLatch.step`).
         """
         s = self.settings
         self.velocity = v = float(regression_step(self._buf, self._reg, float(x), float(dt)))
-        latch = self.latch.step(t, dt, dof, detected)
+        latch = self.latch.step(t, dt, dof, detected, decidable)
         jog = float(np.clip(joystick, -1.0, 1.0))
         mode = self.mode
         if mode == "reference":

@@ -287,7 +287,9 @@ class ControllerService(Service):
                 note = self._fault_state_note(msg.t)
             out = loop.step(msg.t, msg.dt, msg.x, p_a, p_b, command=command, joystick=self._joystick,
                             dof=fault.dof if fault is not None else 0.0,
-                            detected=fault.detected if fault is not None else False)
+                            detected=fault.detected if fault is not None else False,
+                            # a dead or stale detector is "no indication" (clears the hold), never "cannot see"
+                            decidable=fault.decidable if fault is not None else True)
             if self.hops is not None:
                 self.hops.mark("computed", msg.seq)
             latched_now = out.latched and not self._was_latched

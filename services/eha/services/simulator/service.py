@@ -26,6 +26,15 @@ realtime
 lockstep
     after publishing sample k the simulator waits for the command answering k,
     then steps: deterministic, independent of machine load (tests).
+paced
+    lock-step, but never ahead of the wall clock: the simulator waits for the
+    command answering k (up to ``lockstep_timeout_s``, then the guard trips)
+    and steps at the period's deadline at the earliest. On an idle machine it
+    runs at real time; on a busy one simulated time stretches instead of the
+    plant being stepped without a command, and the periods that ended past
+    their deadline are counted as ``behind_real_time``. The simulated demo of
+    ``eha up`` uses it; it is a simulation's choice, not a rig's: the io-bridge
+    always keeps its wall-clock watchdog.
 free
     steps as fast as it can without waiting for commands.
 """
@@ -53,7 +62,7 @@ log = logging.getLogger(__name__)
 
 class SimulatorSettings(ServiceSettings):
     rate_hz: float = Field(default=1000.0, gt=0, le=20000, description="sensor sample rate [Hz]")
-    timing: Literal["realtime", "lockstep", "free"] = "realtime"
+    timing: Literal["realtime", "paced", "lockstep", "free"] = "realtime"
     seed: int = Field(default=0, ge=0, description="noise seed: identical seed -> identical output")
     plant: PlantParams = Field(default_factory=PlantParams)
     plant_model: Literal["design", "truth"] = Field(
@@ -253,7 +262,7 @@ class SimulatorService(Service):
             if truth is not None:
                 self.publish(self.keys.sim_truth, truth)
             k = sample.seq
-            if timing == "lockstep":
+            if timing in ("lockstep", "paced"):
                 with self._lock:
                     armed = self.guard.armed and not self.guard.tripped
                     epoch = self._guard_epoch
@@ -267,7 +276,7 @@ class SimulatorService(Service):
                         # not advance while the command is missing, so trip now.
                         self.count("lockstep_timeouts")
                         self.guard.trip(f"no command for sample {k} within {self.cfg.lockstep_timeout_s:g} s")
-            if timing == "realtime" or (timing == "lockstep" and not armed):
+            if timing in ("realtime", "paced") or (timing == "lockstep" and not armed):
                 # Absolute deadlines, so sleep jitter does not accumulate; after a stall
                 # longer than the slack the schedule restarts instead of racing to catch up.
                 # (Disarmed, lock-step has nobody to wait for: it keeps real time rather than spin.)
@@ -275,13 +284,13 @@ class SimulatorService(Service):
                 delay = next_deadline - time.perf_counter()
                 # Past the deadline before sleeping: this period went to the simulator itself
                 # (its own step and publishing, or the scheduler), the controller had no time.
-                behind = timing == "realtime" and delay <= 0
+                behind = timing in ("realtime", "paced") and delay <= 0
                 self._behind[k % self._behind.size] = behind
                 if behind:
                     self.count("behind_real_time")
                 if delay > 0:
                     time.sleep(delay)
-                elif behind:
+                elif behind and timing == "realtime":
                     # The simulator itself is late: the controller is still owed its period.
                     # Wait up to one period (wall time) for the answer to k rather than step at
                     # once and charge the simulator's lateness to the controller (simulated time
