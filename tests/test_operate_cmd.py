@@ -103,7 +103,7 @@ def test_scenario_cli_list_and_run(tmp_path):
                                 "controller": {"kind": "fopid"}, "detection": {"enabled": False}}))
     res = runner.invoke(app, ["scenario", "run", str(spec), "--out", str(tmp_path / "o"), "--no-plots", "--json"])
     assert res.exit_code == 0, res.output
-    summary = json.loads(res.output.splitlines()[0])
+    summary = json.loads(res.stdout.splitlines()[0])  # the progress bar goes to stderr
     assert summary["scenario"]["name"] == "cli" and len(summary["runs"]) == 1
     assert (tmp_path / "o" / "cli.npz").is_file() and not list((tmp_path / "o").glob("*.png"))
     assert runner.invoke(app, ["scenario", "run", "nope"]).exit_code == 2

@@ -102,6 +102,7 @@ SERVICE_ROLES = {
     "simulator": "actuator", "io-bridge": "actuator", "controller": "controller",
     "denoiser": "processing", "fault-detector": "processing", "tuner": "tuner", "recorder": "recorder",
     "foxglove": "viewer",
+    "dashboard": "viewer",
 }
 
 

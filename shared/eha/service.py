@@ -40,7 +40,7 @@ M = TypeVar("M", bound=Message)
 HopMarks = tuple[str, str, Callable[[Any], "int | None"]]
 log = logging.getLogger(__name__)
 #: How long a starting service waits for an answer to "is this instance already alive?".
-DOUBLE_START_CHECK_S = 1.0
+DOUBLE_START_CHECK_S = 2.5
 #: Exit status of a service that refused to start beside a live twin.
 ALREADY_RUNNING_EXIT = 3
 
@@ -251,21 +251,26 @@ class Service:
         opened, so the status query (routed at once) is asked as well.
         """
         other = None
-        for reply in self.session.get(self.keys.status(self.instance), timeout=DOUBLE_START_CHECK_S):
-            if reply.ok is None:
-                continue
-            try:
-                st = decode_strict(ServiceStatus, reply.ok.payload.to_bytes())
-            except ValueError:
-                other = ""
-                continue
-            connect = ", ".join(st.config.get("zenoh", {}).get("connect", [])) or "no endpoint"
-            other = f" (version {st.package_version}, up {st.uptime_s:.0f} s, connected to {connect})"
-            break
-        if other is None:
-            key = self.keys.alive(self.instance)
-            if any(r.ok is not None for r in self.session.liveliness().get(key, timeout=DOUBLE_START_CHECK_S)):
-                other = ""
+        # Asked again until the window closes: right after the session opens, its routes to the
+        # other peers may not exist yet, and a query sent then reaches nobody.
+        deadline = time.monotonic() + DOUBLE_START_CHECK_S
+        while other is None and time.monotonic() < deadline:
+            for reply in self.session.get(self.keys.status(self.instance), timeout=DOUBLE_START_CHECK_S / 4):
+                if reply.ok is None:
+                    continue
+                try:
+                    st = decode_strict(ServiceStatus, reply.ok.payload.to_bytes())
+                except ValueError:
+                    other = ""
+                    continue
+                connect = ", ".join(st.config.get("zenoh", {}).get("connect", [])) or "no endpoint"
+                other = f" (version {st.package_version}, up {st.uptime_s:.0f} s, connected to {connect})"
+                break
+            if other is None:
+                key = self.keys.alive(self.instance)
+                if any(r.ok is not None
+                       for r in self.session.liveliness().get(key, timeout=DOUBLE_START_CHECK_S / 4)):
+                    other = ""
         if other is not None:
             raise AlreadyRunning(
                 f"{self.instance} is already running on rig {self.keys.rig!r}{other}; stop it first "

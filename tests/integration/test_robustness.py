@@ -119,8 +119,10 @@ def test_one_wild_seq_a_foreign_trip_and_a_position_spike_do_not_end_or_wreck_a_
             time.sleep(0.05)
             k = act.now()
             act.sample(x=0.5)  # the next sample of the stream, 0.5 m away
-            act.paused.clear()
+            # The stream resumes only once the spike is answered: a busy controller supersedes
+            # a sample by its successor (subscribe_latest), which would hide the spike.
             act.wait_commands(lambda cs: any(c.reply_to == k for c in cs), 5.0)
+            act.paused.clear()
             spike = [c for c in act.answered() if c.reply_to == k]
             before = [c for c in act.answered() if c.reply_to < k]
             assert spike and spike[0].u == before[-1].u and abs(spike[0].u) < 0.1
