@@ -116,7 +116,9 @@ class ControllerService(Service):
         self._trip_note = ""
         # Online tuning: candidate gains are trials that revert unless confirmed.
         self._trial = TrialGains(settings.loop.healthy)
-        self._trial_owners: dict[str, object] = {}
+        # Liveliness keys seen to go away: a trial whose owner is already gone is refused
+        # (its token can vanish while its gains request is still on the way).
+        self._gone_keys: set[str] = set()
         self._t_now = 0.0
 
     def setup(self) -> None:
@@ -145,12 +147,17 @@ class ControllerService(Service):
         import zenoh
 
         def on_token(sample) -> None:
-            name = self.keys.service_of_alive_key(str(sample.key_expr))
+            key = str(sample.key_expr)
+            name = self.keys.service_of_alive_key(key)
             with self._lock:
                 if sample.kind == zenoh.SampleKind.DELETE:
                     self._alive.discard(name)
+                    self._gone_keys.add(key)
+                    # A trial's owner is a liveliness key of this rig: a killed tuner reverts it.
+                    self._apply_healthy(self._trial.owner_lost(key))
                 else:
                     self._alive.add(name)
+                    self._gone_keys.discard(key)
                 self._fault.set_alive(self._fault.value is not None and self._fault.value.source in self._alive)
 
         self._declared.append(self.session.liveliness().declare_subscriber(self.keys.alive_all, on_token,
@@ -492,13 +499,18 @@ class ControllerService(Service):
                 except ValueError as exc:  # pydantic.ValidationError included
                     return self.ack(False, f"invalid {which} parameters: {exc}")
                 if which == "healthy":
+                    if trial:
+                        try:
+                            self.keys.service_of_alive_key(owner)
+                        except ValueError as exc:
+                            return self.ack(False, f"a trial's owner must be a liveliness key: {exc}")
+                    if trial and owner in self._gone_keys:
+                        return self.ack(False, f"the trial's owner {owner!r} is gone")
                     try:
                         params = (self._trial.begin(self._t_now, params, lease_s, owner) if trial
                                   else self._trial.set_good(params))
                     except TrialRefused as exc:
                         return self.ack(False, str(exc))
-                    if trial:
-                        self._watch_owner(owner)
                 elif trial:
                     return self.ack(False, "trial gains are supported for the healthy set only")
                 self.loop.set_gains(**{which: params})
@@ -514,21 +526,6 @@ class ControllerService(Service):
             self.cfg = self.cfg.model_copy(update={"loop": self.loop.settings})
             self.count("trial_reverts")
             log.info("healthy gains reverted to the last good set: %s", self._trial.last_revert)
-
-    def _watch_owner(self, owner: str) -> None:
-        """Revert the owner's trial when its liveliness token disappears (a killed tuner)."""
-        if owner in self._trial_owners:
-            return
-
-        import zenoh
-
-        def on_token(sample) -> None:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                with self._lock:
-                    self._apply_healthy(self._trial.owner_lost(owner))
-
-        self._trial_owners[owner] = self.session.liveliness().declare_subscriber(owner, on_token)
-        self._declared.append(self._trial_owners[owner])
 
     def _cmd_maintenance(self, req: Request):
         with self._lock:
