@@ -23,11 +23,11 @@ def control(seq: int, t: float, **kw) -> ControlStatus:
     return ControlStatus(**{**base, **kw})
 
 
-def fault(seq: int, t: float, detected: bool = False, leak: float = 0.1) -> FaultStatus:
+def fault(seq: int, t: float, detected: bool = False, leak: float = 0.1, **kw) -> FaultStatus:
     return FaultStatus(source="fault-detector", seq=seq, t=t, dof=0.8 if detected else 0.0, dof_sigma=0, dof_l=0,
                        dof_4=0, indicators={"leak_lpm": leak, "bulk_modulus_mpa": 690.0}, detected=detected,
                        fault_type="internal_leakage" if detected else "none", window_t0=t - 10, window_t1=t,
-                       method="flow_balance")
+                       method="flow_balance", **kw)
 
 
 def actuator(seq: int, t: float, armed=True, tripped=False, reason="") -> ActuatorState:
@@ -141,6 +141,13 @@ def test_terminal_frame_from_a_fed_state():
                      "recorder", "GONE", "latch closed: DoF_set = 0.812", "recorder gone"):
         assert expected in text, expected
     assert "No rig is running" not in text
+    assert "yes  (100.0 % of decisions)" in text
+    s.on_fault(fault(2, 12.5, decidable=False, reason="valve closed", decidable_fraction=0.875), wall=2.0)
+    f = s.summary(2.5)["fault"]
+    assert (f["decidable"], f["reason"], f["decidable_fraction"]) == (False, "valve closed", 0.875)
+    console = Console(record=True, width=140, color_system=None)
+    console.print(render(s, wall=2.5, rig="bench", hub="tcp/127.0.0.1:7447"))
+    assert "undecidable: valve closed  (87.5 % of decisions)" in console.export_text()
     console = Console(record=True, width=140, color_system=None)
     console.print(render(DashState(), wall=0.0, rig="bench", hub="tcp/127.0.0.1:7447"))
     assert "No rig is running" in console.export_text()

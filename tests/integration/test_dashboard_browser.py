@@ -141,6 +141,11 @@ def test_values_change_and_agree_with_the_bus(system, browser):
             seen[key].add(text)
         text, seq = shown(page, "val-dof")
         assert text == f"{by_seq(system['dof'], seq, 'fault-detector').dof:.3f}"
+        text, seq = shown(page, "val-undecidable")
+        m = by_seq(system["dof"], seq, "fault-detector")
+        assert text == ("" if m.decidable else f"undecidable: {m.reason}")
+        text, seq = shown(page, "val-decidable-fraction")
+        assert text == f"{100 * by_seq(system['dof'], seq, 'fault-detector').decidable_fraction:.1f} %"
         text, seq = shown(page, "val-leak")
         leak = by_seq(system["dof"], seq, "fault-detector").indicators.get("leak_lpm")  # absent: not estimable
         assert text == ("–" if leak is None else f"{leak:.2f}")

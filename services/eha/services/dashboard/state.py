@@ -249,6 +249,7 @@ class DashState:
                 "t": m3.t, "seq": m3.seq, "source": m3.source, "stale": wall - f.wall > self.stale_s,
                 "dof": m3.dof, "detected": m3.detected, "fault_type": m3.fault_type,
                 "confidence": m3.confidence, "dormant": m3.dormant, "method": m3.method,
+                "decidable": m3.decidable, "reason": m3.reason, "decidable_fraction": m3.decidable_fraction,
                 "leak_lpm": _num(m3.indicators.get("leak_lpm", math.nan)),
                 "bulk_modulus_mpa": _num(m3.indicators.get("bulk_modulus_mpa", math.nan)),
             }

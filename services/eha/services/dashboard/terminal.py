@@ -36,6 +36,9 @@ def _values(s: dict[str, Any]) -> Table:
         style = "bold red" if f["detected"] else ""
         table.add_row("Degree of Fault", Text(f"{f['dof']:.3f}  {'DETECTED ' if f['detected'] else ''}"
                                               f"{f['fault_type']}{' (dormant)' if f['dormant'] else ''}", style=style))
+        table.add_row("decidable", Text(("yes" if f["decidable"] else f"undecidable: {f['reason']}")
+                                        + f"  ({100 * f['decidable_fraction']:.1f} % of decisions)",
+                                        style="" if f["decidable"] else "bold yellow"))
         table.add_row("leak estimate", f"{_fmt(f['leak_lpm'], '.2f')} L/min "
                       f"(threshold {_fmt(s.get('threshold_lpm'), '.2f')})")
         table.add_row("bulk modulus", f"{_fmt(f['bulk_modulus_mpa'], '.0f')} MPa")

@@ -173,6 +173,9 @@ function showSummary(s) {
   const f = s.fault;
   if (f) {
     setVal("val-dof", f.dof.toFixed(3), f, f.detected ? "warn" : "");
+    // A detector that cannot decide says why (valve closed, too little motion, warming up): never silent.
+    setVal("val-undecidable", f.decidable ? "" : `undecidable: ${f.reason}`, f, f.decidable ? "" : "warn");
+    setVal("val-decidable-fraction", (100 * f.decidable_fraction).toFixed(1) + " %", f);
     setVal("val-leak", f.leak_lpm === null ? "–" : f.leak_lpm.toFixed(2), f,
       f.leak_lpm !== null && threshold !== null && f.leak_lpm > threshold ? "warn" : "");
     setVal("val-beta", f.bulk_modulus_mpa === null ? "–" : f.bulk_modulus_mpa.toFixed(0), f);
