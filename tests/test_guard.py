@@ -107,3 +107,104 @@ def test_foreign_commands_never_reach_the_output(commands):
         if g.accept(i * 1e-3, u, False, False, nonce=nonce):
             applied = max(-6.4, min(6.4, u))
         assert g.output(i * 1e-3).u == applied
+
+
+def test_disarm_acknowledges_a_trip_and_keeps_its_reason_as_history():
+    g = CommandGuard(GuardSettings(timeout_s=0.05))
+    g.arm(0.0, "a1")
+    g.accept(0.01, 3.0, False, True, nonce="a1")
+    assert g.output(0.0601).tripped
+    g.disarm("run ended")
+    out = g.output(0.07)
+    assert (out.armed, out.tripped, out.u, out.sol_z) == (False, False, 0.0, False)
+    assert out.reason == "run ended" and out.last_trip.startswith("no valid command for")
+    assert g.counters["trips_acknowledged"] == 1 and g.counters["trips"] == 1
+    # Disarmed is not a trip: time passing trips nothing, and commands stay ignored.
+    assert not g.output(10.0).tripped and not g.accept(10.0, 3.0, False, True, nonce="a1")
+    # An arm after the trip starts clean: no command held, the watchdog counting from the arm.
+    assert g.arm(10.0, "a2")
+    out = g.output(10.04)
+    assert (out.armed, out.tripped, out.u) == (True, False, 0.0) and out.last_trip == g.last_trip
+    assert g.output(10.0501).tripped and g.counters["trips"] == 2
+
+
+@given(st.lists(st.one_of(st.tuples(st.just("arm"), st.sampled_from(["a", "b"])),
+                          st.tuples(st.just("disarm"), st.just("")),
+                          st.tuples(st.just("trip"), st.text(min_size=1, max_size=5)),
+                          st.tuples(st.just("command"), st.sampled_from(["a", "b"])),
+                          st.tuples(st.just("wait"), st.floats(0.0, 0.2))), max_size=60))
+def test_lifecycle_invariants(events):
+    g = CommandGuard(GuardSettings(timeout_s=0.05))
+    t, last_trip = 0.0, ""
+    for kind, arg in events:
+        trips = g.counters["trips"]
+        if kind == "arm":
+            if g.arm(t, arg):
+                assert g.armed and not g.tripped and g.output(t).u == 0.0
+        elif kind == "disarm":
+            g.disarm("by request")
+            assert not g.armed and not g.tripped and g.reason == "by request"
+        elif kind == "trip":
+            g.trip(arg)
+        elif kind == "command":
+            g.accept(t, 2.0, True, False, nonce=arg)
+        else:
+            t += arg
+        out = g.output(t)
+        if g.counters["trips"] > trips:
+            last_trip = g.reason
+        # Tripped only from armed; safe unless armed and not tripped; history = the newest trip.
+        assert not out.tripped or out.armed
+        assert out.armed and not out.tripped or (out.u, out.sol_y, out.sol_z) == (0.0, False, False)
+        assert out.last_trip == last_trip
+
+
+class _Bus:
+    """Stands in for a service's Zenoh session: publishers append ``(key, payload)``."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+
+    def declare_publisher(self, key, **_):
+        bus = self
+
+        class Publisher:
+            def put(self, payload):
+                bus.sent.append((key, bytes(payload)))
+
+        return Publisher()
+
+
+def test_io_bridge_states_from_before_an_arm_are_never_later_than_the_arm():
+    """The armer ignores actuator states not later than its arm's ``t``: a stale one must be among them."""
+    from eha.codec import decode_strict
+    from eha.messages import ActuatorState, Request
+    from eha.services.io_bridge.service import IoBridgeService, IoBridgeSettings
+
+    bus = _Bus()
+    bridge = IoBridgeService(IoBridgeSettings(fake={"source": "static", "realtime": False},
+                                              guard=GuardSettings(timeout_s=5.0)), bus)
+    bridge.hw.configure()
+    bridge.hw.activate()
+    try:
+        assert bridge._cmd_arm(Request()).ok
+        bridge._read()
+        with bridge._lock:
+            bridge.guard.trip("no valid command for 0.051 s")  # as the watchdog would, without waiting
+        bridge._apply()
+        bridge._cmd_disarm(Request(args={"reason": "run ended"}))
+        bridge._read()
+        bridge._apply()
+        ack = bridge._cmd_arm(Request())
+        bridge._read()
+        bridge._apply()
+    finally:
+        bridge.hw.deactivate()
+        bridge.hw.close()
+    states = [decode_strict(ActuatorState, p) for k, p in bus.sent if k == bridge.keys.actuator_state]
+    tripped = [s for s in states if s.tripped]
+    assert tripped and all(s.t <= ack.state["t"] for s in tripped)
+    before, after = states[-2], states[-1]
+    assert (before.armed, before.tripped, before.reason) == (False, False, "run ended")
+    assert before.last_trip == "no valid command for 0.051 s" and before.t <= ack.state["t"]
+    assert after.armed and not after.tripped and after.t > ack.state["t"]

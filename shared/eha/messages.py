@@ -122,6 +122,8 @@ class ActuatorState(Sample):
     armed: bool
     tripped: bool
     reason: str = ""
+    last_trip: str = Field(default="", description="reason of the guard's most recent trip, kept as history "
+                           "after the disarm that acknowledges it (empty: no trip since start)")
 
 
 class ControlStatus(Sample):

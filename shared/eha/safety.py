@@ -10,6 +10,14 @@ for it) passes every received command through a :class:`CommandGuard`:
   the limit is clamped; both are counted;
 * if no valid command has been accepted for ``timeout_s``, the guard **trips**:
   outputs go to the safe state and stay there (latched) until re-armed;
+* lifecycle: disarmed -> :meth:`~CommandGuard.arm` -> armed -> (watchdog,
+  :meth:`~CommandGuard.trip`) -> tripped. Tripped is latched: commands are
+  ignored until the guard is armed again. :meth:`~CommandGuard.disarm` from
+  any state is the acknowledgement: the guard reports disarmed and *not*
+  tripped, so a stale trip cannot be mistaken for one of the next run; the
+  reason of the last trip stays readable as history (``last_trip``). An arm,
+  after a trip or not, starts clean: no command held, the watchdog counting
+  from the arm;
 * it belongs to whoever armed it: the arming request may carry a ``nonce``
   (the controller instance's), and from then on only commands echoing that
   nonce are accepted; any other is rejected and counted (``rejected_foreign``).
@@ -44,6 +52,7 @@ class GuardOutput:
     armed: bool
     tripped: bool
     reason: str
+    last_trip: str = ""
 
 
 SAFE = (0.0, False, False)
@@ -59,6 +68,8 @@ class CommandGuard:
     _last_valid_t: float = -math.inf
     _command: tuple[float, bool, bool] = SAFE
     owner: str | None = None
+    #: Reason of the most recent trip (history: kept through disarm and re-arm until the next trip).
+    last_trip: str = ""
 
     def arm(self, t: float, nonce: str | None = None) -> bool:
         """Clear a trip and accept commands echoing ``nonce``; the first must arrive within the timeout.
@@ -78,11 +89,14 @@ class CommandGuard:
     def trip(self, reason: str) -> None:
         """Force the safe state now (latched), e.g. when a lock-step command never came."""
         if self.armed and not self.tripped:
-            self.tripped, self.reason, self._command = True, reason, SAFE
+            self.tripped, self.reason, self.last_trip, self._command = True, reason, reason, SAFE
             self.counters["trips"] += 1
 
     def disarm(self, reason: str = "disarmed") -> None:
-        self.armed, self.reason, self._command, self.owner = False, reason, SAFE, None
+        """Go to the safe state, not armed; from a trip this acknowledges it (``last_trip`` keeps why)."""
+        if self.tripped:
+            self.counters["trips_acknowledged"] += 1
+        self.armed, self.tripped, self.reason, self._command, self.owner = False, False, reason, SAFE, None
 
     def foreign(self, nonce: str | None) -> bool:
         """Whether a command with ``nonce`` is from someone other than the armer (counted if so)."""
@@ -118,9 +132,8 @@ class CommandGuard:
     def output(self, t: float) -> GuardOutput:
         """What to apply at time ``t``: the last accepted command, or the safe state."""
         if self.armed and not self.tripped and t - self._last_valid_t > self.settings.timeout_s:
-            self.tripped = True
-            self.reason = f"no valid command for {t - self._last_valid_t:.3f} s"
-            self.counters["trips"] += 1
+            self.trip(f"no valid command for {t - self._last_valid_t:.3f} s")
         if not self.armed or self.tripped:
-            return GuardOutput(*SAFE, armed=self.armed, tripped=self.tripped, reason=self.reason)
-        return GuardOutput(*self._command, armed=True, tripped=False, reason="")
+            return GuardOutput(*SAFE, armed=self.armed, tripped=self.tripped, reason=self.reason,
+                               last_trip=self.last_trip)
+        return GuardOutput(*self._command, armed=True, tripped=False, reason="", last_trip=self.last_trip)

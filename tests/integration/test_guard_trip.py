@@ -24,6 +24,10 @@ def test_guard_trip_ends_the_run_with_a_note(rig):
         assert final.note.startswith("actuator guard tripped")
         assert final.t - first.t < 5.0  # long before the 18 s profile would have ended
         assert states.wait_for(lambda xs: xs[-1].tripped or not xs[-1].armed, 5.0)[-1].u == 0.0
+        # The controller's disarm after the trip acknowledges it: the actuator reports disarmed and
+        # not tripped (no stale trip for the next run), with the trip's reason kept as history.
+        final_state = states.wait_for(lambda xs: not xs[-1].armed and not xs[-1].tripped, 5.0)[-1]
+        assert final_state.u == 0.0 and final_state.last_trip.startswith("no valid command")
     finally:
         status.close()
         states.close()

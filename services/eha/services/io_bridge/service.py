@@ -153,11 +153,13 @@ class IoBridgeService(Service):
             nonce = req.args.get("nonce")
             if nonce is not None and not (isinstance(nonce, str) and 0 < len(nonce) <= 64):
                 return self.ack(False, "nonce must be a string of 1..64 characters")
-            if not self.guard.arm(self.now(), nonce):
+            t = self.now()
+            if not self.guard.arm(t, nonce):
                 return self.ack(False, "armed by another controller instance; disarm first")
             self._arm_seq = self._seq
             self._command_reply_to = None  # arming clears the guard's command
-            return self.ack(True, f"armed at t={self._t:.3f} s", t=self._t, seq=self._seq)
+            # t is the arming instant: every sample and state later than it belongs to this run.
+            return self.ack(True, f"armed at t={t:.3f} s", t=t, seq=self._seq)
 
     def _cmd_disarm(self, req: Request):
         with self._lock:
@@ -234,15 +236,19 @@ class IoBridgeService(Service):
         with self._lock:
             guard_counts = dict(self.guard.counters)
             tripped, reason = self.guard.tripped, self.guard.reason or self._hw_fault
-            armed = self.guard.armed
+            armed, last_trip = self.guard.armed, self.guard.last_trip
+            # Dated with the guard state it reports (same lock as an arm, whose ack carries now()):
+            # a state taken before an arm is never later than that arm, so the armer can tell
+            # it from its own run's states (a stale trip or disarm must not end the new run).
+            t_state = self.now()
             self._applied = (applied.u, applied.sol_y, applied.sol_z, reply_to, armed, tripped)
         with self._events_lock:
             for name, n in guard_counts.items():
                 self.events[f"guard_{name}"] = n
         if k % self.cfg.state_every == 0:
             self.publish(self.keys.actuator_state, ActuatorState(
-                source=self.instance, seq=k, t=self.now(), u=applied.u, sol_y=applied.sol_y,
-                sol_z=applied.sol_z, armed=armed, tripped=tripped, reason=reason,
+                source=self.instance, seq=k, t=t_state, u=applied.u, sol_y=applied.sol_y,
+                sol_z=applied.sol_z, armed=armed, tripped=tripped, reason=reason, last_trip=last_trip,
             ))
 
     def run(self) -> None:
@@ -271,10 +277,10 @@ class IoBridgeService(Service):
         else:
             # The last word on the actuator key is the safe state (not the last armed one).
             with self._lock:
-                k = self._seq
+                k, last_trip = self._seq, self.guard.last_trip
             self.publish(self.keys.actuator_state, ActuatorState(
                 source=self.instance, seq=k, t=self.now(), u=0.0, sol_y=False, sol_z=False, armed=False,
-                tripped=False, reason="service stopping"))
+                tripped=False, reason="service stopping", last_trip=last_trip))
         finally:
             self.hw.close()
 
