@@ -214,3 +214,32 @@ def test_cli_refuses_a_bad_listen_address_and_an_unreachable_hub():
     result = runner.invoke(app, ["--hub", f"tcp/127.0.0.1:{port}", "watch", "--once", "0.1"])
     assert result.exit_code == 1 and "cannot reach" in result.output
     assert "--dashboard" in runner.invoke(app, ["up", "--help"]).output
+
+
+@pytest.mark.parametrize("cli_user,operator,role", [
+    ([], [], "viewer"), ([], ["--operator"], "operator"), (["--user", "observer"], ["--operator"], "observer")])
+def test_on_a_secure_hub_the_dashboard_role_follows_operator_unless_user_is_given(monkeypatch, cli_user, operator,
+                                                                                  role):
+    from typer.testing import CliRunner
+
+    import eha.services.dashboard.service as dashboard
+    from eha.cli.main import app
+    from eha.service import _with_role
+    from eha.settings import load_settings
+
+    seen = {}
+
+    def main(argv):  # what the service would start with: its settings, then its role (run_services)
+        overrides = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
+        settings = load_settings(dashboard.DashboardSettings, None, overrides + ["zenoh.mode=client"],
+                                 service="dashboard")
+        sec = settings.zenoh.security
+        seen["role"] = sec.user or dashboard.DashboardService.role(settings)
+        seen["password"] = _with_role(settings, seen["role"]).zenoh.security.password_file.name
+        return 0
+
+    monkeypatch.setattr(dashboard, "main", main)
+    result = CliRunner().invoke(app, ["--hub", "tls/127.0.0.1:7447", *cli_user, "--secure-dir", "keys",
+                                      "--secure-host", "local", "dashboard", *operator])
+    assert result.exit_code == 0, result.output
+    assert seen == {"role": role, "password": f"{role}.password"}

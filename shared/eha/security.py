@@ -88,16 +88,16 @@ ROLES: dict[str, Role] = {r.name: r for r in (
           ("query", ("control/cmd/gains", "control/cmd/run", "control/cmd/stop")), *_EVERY_SERVICE)),
     Role("recorder", "the recorder: reads everything, answers its own start/stop",
          (*_READ_ALL, ("serve", ("recorder/cmd/*",)), *_EVERY_SERVICE)),
-    Role("operator", "the eha CLI of the person in charge of the rig: every command",
+    Role("operator", "the eha CLI of the person in charge of the rig and the operator dashboard: every command",
          (*_READ_ALL, ("query", ("*/cmd/*",)), ("publish", ("operator/joystick",)),
-          ("announce", ("alive/*",)))),
-    Role("observer", "dashboards and external tools: read streams and status, nothing else",
+          ("announce", ("alive/*",)), ("serve", ("status/*",)))),
+    Role("observer", "external tools, `eha --user observer watch`: read streams and status, nothing else",
          _READ_ALL),
-    Role("viewer", "a read-only service (the Foxglove bridge): an observer that answers its own status",
-         (*_READ_ALL, *_EVERY_SERVICE)),
+    Role("viewer", "a read-only service (the Foxglove bridge, the read-only dashboard): an observer that "
+                   "answers its own status", (*_READ_ALL, *_EVERY_SERVICE)),
 )}
 
-#: The role each service runs as.
+#: The role each service runs as (the dashboard started with ``operator=true`` runs as ``operator``).
 SERVICE_ROLES = {
     "simulator": "actuator", "io-bridge": "actuator", "controller": "controller",
     "denoiser": "processing", "fault-detector": "processing", "tuner": "tuner", "recorder": "recorder",
@@ -489,13 +489,21 @@ def open_hub(settings):
     return session, entities
 
 
-def service_overrides(directory: Path, host: str, service: str) -> list[str]:
-    """``--set`` arguments that run ``service`` secure with ``directory``, as its role, from ``host``."""
-    return ["--mode", "client",
+def session_overrides(directory: Path, host: str, user: str | None) -> list[str]:
+    """``--set`` arguments that run a service secure with ``directory`` from ``host`` as ``user``.
+
+    ``user=None`` leaves the role to the service (:meth:`eha.service.Service.role`).
+    """
+    args = ["--mode", "client",
             "--set", "zenoh.security.enabled=true",
             "--set", f"zenoh.security.directory={directory}",
-            "--set", f"zenoh.security.host={host}",
-            "--set", f"zenoh.security.user={SERVICE_ROLES[service]}"]
+            "--set", f"zenoh.security.host={host}"]
+    return args + (["--set", f"zenoh.security.user={user}"] if user is not None else [])
+
+
+def service_overrides(directory: Path, host: str, service: str) -> list[str]:
+    """``--set`` arguments that run ``service`` secure with ``directory``, as its role, from ``host``."""
+    return session_overrides(directory, host, SERVICE_ROLES[service])
 
 
 def tls_endpoint(endpoint: str) -> str:

@@ -56,6 +56,13 @@ class Service:
     #: Loop hops this service stamps when ``hop_trace_dir`` is set (see :mod:`eha.hops`).
     loop_hops: tuple[str, ...] = ()
 
+    @classmethod
+    def role(cls, settings: ServiceSettings) -> str:
+        """The role this service authenticates as on a secure hub when ``zenoh.security.user`` is unset."""
+        from .security import SERVICE_ROLES
+
+        return SERVICE_ROLES[cls.name]
+
     def __init__(self, settings: ServiceSettings, session: Any) -> None:
         self.settings = settings
         self.session = session
@@ -450,16 +457,13 @@ def run_services(specs: list[tuple[type[Service], ServiceSettings]]) -> int:
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     names = "+".join(cls.name for cls, _ in specs)
     if process.zenoh.security.enabled and process.zenoh.security.user is None:
-        from .security import SERVICE_ROLES
-
-        roles = {SERVICE_ROLES[cls.name] for cls, _ in specs}
+        roles = {cls.role(settings) for cls, settings in specs}
         if len(roles) > 1:
             # One session authenticates once: services of different roles cannot share it unnamed.
             log.error("%s: one session has one role; these services have %s: set zenoh.security.user",
                       names, ", ".join(sorted(roles)))
             return 2
-        specs = [(cls, _with_role(settings, SERVICE_ROLES[cls.name]))
-                 for cls, settings in specs]
+        specs = [(cls, _with_role(settings, cls.role(settings))) for cls, settings in specs]
         process = specs[0][1]
     with zenoh.open(to_zenoh_config(process.zenoh)) as session:
         if process.zenoh.security.enabled:

@@ -29,6 +29,8 @@ def dashboard(
     """Serve a live web page of the rig: signals, fault detection, guard, services, events.
 
     Read-only unless started with --operator. Stop it with Ctrl-C; the rig keeps running.
+    On a secure hub (--secure-dir) it authenticates as viewer, or as operator with --operator,
+    unless --user names another role.
     """
     from eha.services.dashboard.service import main
 
@@ -36,6 +38,16 @@ def dashboard(
     address = _http_address(listen)
     argv = ["--connect", tgt.hub, "--rig", tgt.rig, "--set", f"http={address}",
             "--set", f"operator={'true' if operator else 'false'}"]
+    if tgt.secure_dir is not None:
+        from eha.security import session_overrides
+
+        if not tgt.secure_host:
+            raise typer.BadParameter("--secure-dir needs --secure-host (this machine's certificate name)")
+        # The CLI's default user is operator: a dashboard takes its role from --operator instead.
+        # (typer vendors click: its ParameterSource is compared by name.)
+        source = ctx.find_root().get_parameter_source("user")
+        explicit = source is not None and source.name != "DEFAULT"
+        argv += session_overrides(tgt.secure_dir, tgt.secure_host, tgt.user if explicit else None)
     for item in overrides:
         argv += ["--set", item]
     typer.echo(f"dashboard of rig {tgt.rig!r} ({'operator' if operator else 'read-only'}): http://{address}/")

@@ -12,7 +12,9 @@ and never a gap), new events and the newest values.
 Read-only is the default: the page has no control and ``POST /api/action``
 answers 403.  With ``operator=true`` (``eha dashboard --operator``) the page
 offers the actions of :mod:`eha.services.dashboard.actions`, each behind a
-confirmation, and shows the service's acknowledgement or refusal.
+confirmation, and shows the service's acknowledgement or refusal.  On a secure
+hub a read-only dashboard authenticates as ``viewer`` (it may read, not
+command) and an operator dashboard as ``operator`` (:meth:`DashboardService.role`).
 """
 
 from __future__ import annotations
@@ -58,6 +60,11 @@ class DashboardService(Service):
     """Live web dashboard of one rig (read-only unless ``operator``)."""
 
     name = "dashboard"
+
+    @classmethod
+    def role(cls, settings: DashboardSettings) -> str:
+        # Operator actions need operator credentials; read-only is the viewer role (observer's rights).
+        return "operator" if settings.operator else super().role(settings)
 
     def __init__(self, settings: DashboardSettings, session: Any) -> None:
         super().__init__(settings, session)
