@@ -39,8 +39,15 @@ M = TypeVar("M", bound=Message)
 #: — what :meth:`Service.subscribe` records in the hop trace (:mod:`eha.hops`)
 HopMarks = tuple[str, str, Callable[[Any], "int | None"]]
 log = logging.getLogger(__name__)
-#: How long a starting service waits for an answer to "is this instance already alive?".
-DOUBLE_START_CHECK_S = 2.5
+#: How long a starting service keeps asking "is this instance already alive?" [s]. Right after a
+#: session opens, its routes to the other peers may not exist yet: a query then finds no route and
+#: returns at once. Measured on loopback (2-core machine, load 5-9): the routes existed 1-7 ms after
+#: open, so the window leaves a wide margin for a busy machine without costing every start seconds.
+DOUBLE_START_CHECK_S = 0.75
+#: Pause between two rounds of that question (a query without a route returns at once) [s].
+DOUBLE_START_RETRY_S = 0.05
+#: Timeout of each of those queries: a live twin that is busy may answer its status late [s].
+DOUBLE_START_QUERY_TIMEOUT_S = 0.5
 #: Exit status of a service that refused to start beside a live twin.
 ALREADY_RUNNING_EXIT = 3
 
@@ -258,11 +265,14 @@ class Service:
         opened, so the status query (routed at once) is asked as well.
         """
         other = None
-        # Asked again until the window closes: right after the session opens, its routes to the
-        # other peers may not exist yet, and a query sent then reaches nobody.
+        # Asked again until the window closes (see DOUBLE_START_CHECK_S).
         deadline = time.monotonic() + DOUBLE_START_CHECK_S
-        while other is None and time.monotonic() < deadline:
-            for reply in self.session.get(self.keys.status(self.instance), timeout=DOUBLE_START_CHECK_S / 4):
+        first = True
+        while other is None and (first or time.monotonic() < deadline):
+            if not first:
+                time.sleep(DOUBLE_START_RETRY_S)
+            first = False
+            for reply in self.session.get(self.keys.status(self.instance), timeout=DOUBLE_START_QUERY_TIMEOUT_S):
                 if reply.ok is None:
                     continue
                 try:
@@ -276,7 +286,7 @@ class Service:
             if other is None:
                 key = self.keys.alive(self.instance)
                 if any(r.ok is not None
-                       for r in self.session.liveliness().get(key, timeout=DOUBLE_START_CHECK_S / 4)):
+                       for r in self.session.liveliness().get(key, timeout=DOUBLE_START_QUERY_TIMEOUT_S)):
                     other = ""
         if other is not None:
             raise AlreadyRunning(

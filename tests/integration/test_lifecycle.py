@@ -44,7 +44,7 @@ def test_a_second_instance_on_the_same_rig_is_refused_naming_the_first(rig):
     twin = rig.start("simulator-twin", wait=False, service="simulator")
     assert twin.wait(120) == ALREADY_RUNNING_EXIT
     log = (rig.log_dir / "simulator-twin.log").read_text()
-    # Named with its version and uptime when its status query answers within the check's 1 s,
+    # Named with its version and uptime when its status query answers within the check's 0.5 s query timeout,
     # else by its liveliness token alone (a busy first instance may answer late).
     named = f"simulator is already running on rig {rig.keys.rig!r}"
     assert f"{named} (version {__version__}, up " in log or f"{named}; stop it first" in log

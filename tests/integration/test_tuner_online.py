@@ -20,8 +20,10 @@ X0 = list(vector_from_params(preset("healthy")))
 # problems), which the default 6 MPa bound then refuses before the next experiment; these tests check
 # the tuner's mechanics, so the bound is put above the relief pressure.
 LIMITS = SafetyLimits(p_max=7.5e6)
-# The first half of dig-and-dump (up 0.1 m and back, 10 s): repeated experiments must return the rod.
-OUT_AND_BACK = "time,velocity\n0,0\n2,0\n2.001,0.05\n4,0.05\n4.001,0\n6,0\n6.001,-0.05\n8,-0.05\n8.001,0\n10,0\n"
+# Up 0.05 m and back in 4 s (the shape of dig-and-dump's first half, shortened: in lock-step each
+# experiment takes about its simulated time): repeated experiments must return the rod.
+OUT_AND_BACK = ("time,velocity\n0,0\n0.5,0\n0.501,0.05\n1.5,0.05\n1.501,0\n2,0\n2.001,-0.05\n3,-0.05\n"
+                "3.001,0\n4,0\n")
 
 
 @pytest.fixture(scope="module")

@@ -241,8 +241,9 @@ class OnlineObjective:
                     raise KeyboardInterrupt("tuning stopped")
                 new = self.link.statuses(checked)
                 checked += len(new)
+                first_new = len(run)
                 run += [s for s in new if s.mode != "idle" or s.done]
-                bad = _violation(run, lim)
+                bad = _violation(run, lim, first_new)  # the earlier samples were checked before
                 if bad is not None:
                     self.link.command("control", "stop")
                     self.running = False
@@ -274,8 +275,10 @@ class OnlineObjective:
         return score_run(_traces(run, self.config.rate_hz), self.config.weights, lim), "", window
 
 
-def _violation(run: list[ControlStatus], lim) -> tuple[int, str] | None:
-    for k, s in enumerate(run):
+def _violation(run: list[ControlStatus], lim, start: int = 0) -> tuple[int, str] | None:
+    """The first sample from ``run[start]`` on that leaves the limits, as ``(index, rule)``."""
+    for k in range(start, len(run)):
+        s = run[k]
         if abs(s.velocity) > lim.v_max:
             return k, f"|velocity| > {lim.v_max:g} m/s"
         if max(s.p_a, s.p_b) > lim.p_max:
