@@ -124,6 +124,9 @@ class ActuatorState(Sample):
     reason: str = ""
     last_trip: str = Field(default="", description="reason of the guard's most recent trip, kept as history "
                            "after the disarm that acknowledges it (empty: no trip since start)")
+    late_commands: NonNegInt | None = Field(
+        default=None, description="commands this actuator counted late since it started (its status counter "
+        "`late_commands`), so that a recording holds it; None: not counted by the publisher")
 
 
 class ControlStatus(Sample):

@@ -20,10 +20,14 @@ Definitions of the table (all from the recording):
   value; RMSE before/after split the run there;
 - **detection delay**: first ``fault_dof`` row with ``detected`` at or after
   the onset, minus the onset; **latch time**: first run row with ``latched``;
-- **samples without a command**: run samples of ``sensor_raw`` for which no
-  recorded ``actuator_command`` has ``reply_to`` equal to their ``seq`` (a
-  command that was late, lost, or not recorded); the simulator's own
-  ``late_commands`` counter is in its status, not in the recording.
+- **late commands**: the actuator's own ``late_commands`` counter (simulator
+  or io-bridge: a command that arrived for a step already taken, while armed),
+  as carried by every recorded ``actuator_state`` since contract field
+  ``late_commands``: its increase from the last state at or before the run's
+  start to the first state at or after its end (a restarted actuator's count
+  starts again from zero).  ``None`` ("not recorded") when the recording has
+  no such state (an older recording, or ``actuator_state`` not recorded): no
+  other figure stands in for it.
 """
 
 from __future__ import annotations
@@ -92,14 +96,12 @@ def run_metrics(data: Mapping[str, NDArray], fault_at: float | None = None) -> d
         out["detection_delay_s"] = (out["first_detection_t_s"] - onset) if onset is not None else math.nan
         out["false_detections_before_fault"] = int((live["detected"] & (live["t"] < onset)).sum()) \
             if onset is not None else 0
-    raw, cmd = _rows(data, "sensor_raw"), _rows(data, "actuator_command")
-    if raw is not None and run is not None and len(run):
-        in_run = (raw["t"] >= out["run_s"][0]) & (raw["t"] <= out["run_s"][1])
-        answered = np.isin(raw["seq"][in_run], cmd["reply_to"][np.isfinite(cmd["reply_to"])]) \
-            if cmd is not None else np.zeros(int(in_run.sum()), bool)
-        out["run_samples"] = int(in_run.sum())
-        out["samples_without_command"] = int((~answered).sum())
+    raw = _rows(data, "sensor_raw")
     state = _rows(data, "actuator_state")
+    if run is not None and len(run):
+        if raw is not None:
+            out["run_samples"] = int(((raw["t"] >= out["run_s"][0]) & (raw["t"] <= out["run_s"][1])).sum())
+        out["late_commands"] = late_commands(state, *out["run_s"])
     if state is not None:
         trips = np.flatnonzero(np.diff(state["tripped"].astype(int), prepend=0) == 1)
         out["trips"] = [(float(state["t"][i]), str(state["reason"][i])) for i in trips]
@@ -108,6 +110,31 @@ def run_metrics(data: Mapping[str, NDArray], fault_at: float | None = None) -> d
         out["load_mass_kg"] = float(np.median(truth["load_mass"]))
         out["max_true_leak_lpm"] = float(np.max(truth["leakage_flow"]) * 6e4)
     return out
+
+
+def late_commands(state: NDArray | None, t0: float, t1: float) -> int | None:
+    """Increase of the actuators' ``late_commands`` counter over ``[t0, t1]`` (None: not recorded).
+
+    Per source, from its last counted state at or before ``t0`` (else its
+    first) to its first at or after ``t1`` (else its last); a drop in the count
+    is a restart, after which the count is new.
+    """
+    if state is None or "late_commands" not in (state.dtype.names or ()):
+        return None
+    counted = state[np.isfinite(state["late_commands"].astype(float))]
+    total, found = 0, False
+    for source in np.unique(counted["source"]):
+        rows = counted[counted["source"] == source]
+        before, after = np.flatnonzero(rows["t"] <= t0), np.flatnonzero(rows["t"] >= t1)
+        first = int(before[-1]) if before.size else 0
+        last = int(after[0]) if after.size else len(rows) - 1
+        n = rows["late_commands"][first:last + 1].astype(float)
+        if n.size == 0:  # sample time not monotonic (a restarted source) and nothing in between
+            continue
+        step = np.diff(n)
+        total += int(np.where(step >= 0, step, n[1:]).sum())
+        found = True
+    return total if found else None
 
 
 def _events(ax, metrics: Mapping[str, Any], label: bool) -> None:
@@ -191,6 +218,8 @@ def report_figure(data: Mapping[str, NDArray], metrics: Mapping[str, Any], thres
 
 
 def _fmt(value: Any) -> str:
+    if value is None:
+        return "not recorded"
     if isinstance(value, float):
         return "-" if math.isnan(value) else f"{value:.4g}"
     if isinstance(value, tuple):
@@ -207,7 +236,8 @@ _LABELS = {
     "rmse_after_fault_m_s": "RMSE after the fault [m/s]", "max_abs_u_V": "max |u| [V]",
     "first_detection_t_s": "first detection [s]", "detection_delay_s": "detection delay [s]",
     "false_detections_before_fault": "detections before the fault", "latch_t_s": "latch time [s]",
-    "dof_set": "DoF_set", "run_samples": "run samples", "samples_without_command": "samples without a command",
+    "dof_set": "DoF_set", "run_samples": "run samples",
+    "late_commands": "late commands in the run (actuator counter late_commands)",
     "trips": "guard trips",
 }
 

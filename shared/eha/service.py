@@ -93,6 +93,11 @@ class Service:
         with self._events_lock:
             self.events[event] += n
 
+    def counted(self, event: str) -> int:
+        """How often ``event`` has been counted so far."""
+        with self._events_lock:
+            return self.events[event]
+
     def dispatch(self, key: str, model: type[M], handler: Callable[[M], None], payload: bytes,
                  hops: HopMarks | None = None, stamps: tuple[tuple[str, int], ...] = ()) -> None:
         """Decode ``payload`` and call ``handler``; bad payloads and handler errors are counted, never raised.

@@ -249,6 +249,7 @@ class IoBridgeService(Service):
             self.publish(self.keys.actuator_state, ActuatorState(
                 source=self.instance, seq=k, t=t_state, u=applied.u, sol_y=applied.sol_y,
                 sol_z=applied.sol_z, armed=armed, tripped=tripped, reason=reason, last_trip=last_trip,
+                late_commands=self.counted("late_commands"),
             ))
 
     def run(self) -> None:
@@ -280,7 +281,8 @@ class IoBridgeService(Service):
                 k, last_trip = self._seq, self.guard.last_trip
             self.publish(self.keys.actuator_state, ActuatorState(
                 source=self.instance, seq=k, t=self.now(), u=0.0, sol_y=False, sol_z=False, armed=False,
-                tripped=False, reason="service stopping", last_trip=last_trip))
+                tripped=False, reason="service stopping", last_trip=last_trip,
+                late_commands=self.counted("late_commands")))
         finally:
             self.hw.close()
 

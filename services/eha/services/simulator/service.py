@@ -329,7 +329,7 @@ class SimulatorService(Service):
                 state = ActuatorState(
                     source=self.instance, seq=self._seq, t=self._t, u=out.u, sol_y=out.sol_y,
                     sol_z=out.sol_z, armed=out.armed, tripped=out.tripped, reason=out.reason,
-                    last_trip=out.last_trip,
+                    last_trip=out.last_trip, late_commands=self.counted("late_commands"),
                 )
             guard_counts = dict(self.guard.counters)
         with self._events_lock:
@@ -344,7 +344,7 @@ class SimulatorService(Service):
             out = self.guard.output(self._t)
             final = ActuatorState(source=self.instance, seq=self._seq, t=self._t, u=out.u, sol_y=out.sol_y,
                                   sol_z=out.sol_z, armed=out.armed, tripped=out.tripped, reason=out.reason,
-                                  last_trip=out.last_trip)
+                                  last_trip=out.last_trip, late_commands=self.counted("late_commands"))
         # The last word on the actuator key is the safe state (not the last armed one).
         self.publish(self.keys.actuator_state, final)
 
