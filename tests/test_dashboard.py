@@ -105,6 +105,13 @@ def test_summary_values_staleness_late_rate_and_no_rig():
         s.on_status(ServiceStatus(service="simulator", instance="simulator", package_version="x", uptime_s=1.0,
                                   counters={"guard_accepted": accepted, "late_commands": late}), wall=14.0)
     assert s.summary(14.0)["late_rate"] == pytest.approx(10 / 2000)
+    # A secure hub answers status without a liveliness token: shown alive, not GONE.
+    s.on_status(ServiceStatus(service="hub", instance="hub", package_version="x", uptime_s=0.0,
+                              counters={"acl_rules": 99}), wall=15.0)
+    assert s.summary(15.0)["services"]["hub"]["alive"] and s.events[-1]["text"] == "hub alive"
+    hub_only = DashState()
+    hub_only.on_status(ServiceStatus(service="hub", instance="hub", package_version="x", uptime_s=0.0), wall=1.0)
+    assert not hub_only.summary(1.0)["running"]  # a hub alone is no running rig
 
 
 def test_actions_map_to_commands_and_check_bounds_before_sending():

@@ -208,6 +208,10 @@ class DashState:
             self.event(wall, "service", f"{service} gone")
 
     def on_status(self, st: ServiceStatus, wall: float) -> None:
+        if st.service == "hub" and not self.services.get(st.instance, ServiceView()).alive:
+            # A secure hub answers status (its ACL fingerprint) but holds no liveliness token:
+            # its answer is its sign of life, not a service gone.
+            self.on_alive(st.instance, True, wall)
         view = self.services.setdefault(st.instance, ServiceView())
         view.status, view.status_wall = st, wall
         if st.service == "simulator":
@@ -221,8 +225,9 @@ class DashState:
     def rig_running(self, wall: float) -> bool:
         """Is anything of the rig there: an alive service or a fresh sample?"""
         fresh = any(wall - latest.wall <= self.stale_s for latest in self.latest.values())
-        # Viewers (this one, other dashboards) are no part of the rig.
-        return fresh or any(v.alive and name != self.own_instance and not (v.status and v.status.service == "dashboard")
+        # Viewers (this one, other dashboards) and the hub are no part of the rig.
+        return fresh or any(v.alive and name != self.own_instance
+                            and not (v.status and v.status.service in ("dashboard", "hub"))
                             for name, v in self.services.items())
 
     def summary(self, wall: float) -> dict[str, Any]:
