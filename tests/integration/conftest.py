@@ -80,6 +80,16 @@ class Rig:
             self.wait_alive(name, proc)
         return proc
 
+    def start_together(self, *specs: tuple[str, ...]) -> None:
+        """Start services ``(name, *overrides)`` at once, then wait until all are alive.
+
+        Their start-ups (interpreter, imports, Zenoh session) overlap instead of adding up.
+        """
+        for name, *overrides in specs:
+            self.start(name, *overrides, wait=False)
+        for name, *_ in specs:
+            self.wait_alive(name, self.procs[name])
+
     def wait_alive(self, name: str, proc: subprocess.Popen | None = None, timeout: float = 300.0) -> None:
         deadline = time.monotonic() + timeout
         while name not in alive_services(self.session, self.keys, timeout=0.3):

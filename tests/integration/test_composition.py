@@ -75,8 +75,7 @@ def start_run_and_wait_moving(rig, states) -> None:
 
 
 def test_separate_controller_killed_safe_state_within_60_ms(rig):
-    rig.start("simulator", "timing=realtime", "state_every=1")
-    rig.start("controller")
+    rig.start_together(("simulator", "timing=realtime", "state_every=1"), ("controller",))
     commands = rig.collect(rig.keys.actuator_command, ActuatorCommand)
     states = rig.collect(rig.keys.actuator_state, ActuatorState)
     try:
@@ -134,7 +133,7 @@ def lockstep_rmse(rig) -> float:
     return float(np.sqrt(np.mean(err**2)))
 
 
-def test_composed_and_separate_lockstep_loops_track_alike(rig):
+def test_composed_lockstep_loop_tracks_like_the_in_process_loop(rig):
     # A generous lock-step watchdog: this test is about tracking, and a busy 2-core CI
     # machine can delay one command by more than the default second.
     composed = Composed(rig, "simulator:timing=lockstep", "simulator:seed=3", "simulator:lockstep_timeout_s=30")
@@ -142,17 +141,9 @@ def test_composed_and_separate_lockstep_loops_track_alike(rig):
         rmse_composed = lockstep_rmse(rig)
     finally:
         composed.close()
-    rig.start("simulator", "timing=lockstep", "seed=3", "lockstep_timeout_s=30")
-    rig.start("controller")
-    try:
-        rmse_separate = lockstep_rmse(rig)
-    finally:
-        rig.stop("controller")
-        rig.stop("simulator")
     inproc = run_closed_loop(resolve_profile("dig-and-dump"), PlantParams(), seed=3)
     rmse_inproc = float(np.sqrt(np.mean((inproc.reference - inproc.v_est) ** 2)))
-    print(f"RMSE composed {rmse_composed:.5f} separate {rmse_separate:.5f} in-process {rmse_inproc:.5f}")
-    # Composed: 0.3 % from the in-process loop in two runs; separate: 1.7 % and 3.5 % (the
-    # tolerance of test_loop_over_zenoh). The layout must not make tracking worse.
+    print(f"RMSE composed {rmse_composed:.5f} in-process {rmse_inproc:.5f}")
+    # Composed: 0.3 % from the in-process loop in two runs. The same loop as separate processes
+    # (1.7 % and 3.5 %) is test_loop_over_zenoh's, with its 5 % tolerance.
     assert rmse_composed == pytest.approx(rmse_inproc, rel=0.02)
-    assert rmse_separate == pytest.approx(rmse_inproc, rel=0.05)

@@ -12,8 +12,7 @@ pytestmark = pytest.mark.integration
 
 def test_guard_trip_ends_the_run_with_a_note(rig):
     # A 0.1 ms watchdog is shorter than any loop-back round trip: the guard must trip.
-    rig.start("simulator", "timing=realtime", "rate_hz=500", "guard.timeout_s=0.0001")
-    rig.start("controller")
+    rig.start_together(("simulator", "timing=realtime", "rate_hz=500", "guard.timeout_s=0.0001"), ("controller",))
     status = rig.collect(rig.keys.control_status, ControlStatus)
     states = rig.collect(rig.keys.actuator_state, ActuatorState)
     try:

@@ -28,8 +28,7 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def loop(rig):
-    rig.start("simulator", "timing=lockstep", "seed=3")
-    rig.start("controller")
+    rig.start_together(("simulator", "timing=lockstep", "seed=3"), ("controller",))
     return rig
 
 

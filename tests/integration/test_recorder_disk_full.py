@@ -39,8 +39,7 @@ def counters(rig) -> dict[str, int]:
 
 
 def test_disk_full_stops_the_recording_with_a_reason_and_frees_the_recorder(rig, tiny_fs, tmp_path):
-    rig.start("simulator", "timing=realtime")
-    rig.start("recorder", "flush_interval_s=0.2")
+    rig.start_together(("simulator", "timing=realtime"), ("recorder", "flush_interval_s=0.2"))
     cmd = lambda verb, args=None: request(rig.session, rig.keys.command("recorder", verb), args or {}, timeout=10.0)  # noqa: E731
     path = tiny_fs / "rec"
     assert cmd("start", {"path": str(path), "streams": ["sensor_raw", "sim_truth", "actuator_state"]}).ok

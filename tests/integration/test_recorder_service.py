@@ -20,10 +20,7 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def bench(rig):
-    rig.start("simulator", "timing=lockstep", "seed=5")
-    rig.start("denoiser")
-    rig.start("controller")
-    rig.start("recorder")
+    rig.start_together(("simulator", "timing=lockstep", "seed=5"), ("denoiser",), ("controller",), ("recorder",))
     return rig
 
 
