@@ -8,8 +8,19 @@ for it) passes every received command through a :class:`CommandGuard`:
   starting a run);
 * a command with both solenoids energised is rejected; a motor voltage beyond
   the limit is clamped; both are counted;
-* if no valid command has been accepted for ``timeout_s``, the guard **trips**:
-  outputs go to the safe state and stay there (latched) until re-armed;
+* freshness: a command names the sample it answers (its ``reply_to``), and
+  the actuator side passes that sample's time ``sample_t``. A command that
+  answers a sample older than ``timeout_s`` when it arrives is **stale**: it
+  is rejected (``rejected_stale``), neither applied nor renewing the watchdog;
+  so is a command that names no sample (``rejected_undated``: its age cannot
+  be known) and one answering an older sample than the command it would
+  replace (``rejected_superseded``: a reordered answer must not undo a newer
+  one). The watchdog counts from the newest accepted command's *sample* time
+  (or from the arm), not from its arrival;
+* if no fresh valid command has been accepted for ``timeout_s``, the guard **trips**:
+  outputs go to the safe state and stay there (latched) until re-armed. So
+  whatever the guard outputs at ``t`` is either the safe state or a command
+  computed from a sample taken no earlier than ``t - timeout_s``;
 * lifecycle: disarmed -> :meth:`~CommandGuard.arm` -> armed -> (watchdog,
   :meth:`~CommandGuard.trip`) -> tripped. Tripped is latched: commands are
   ignored until the guard is armed again. :meth:`~CommandGuard.disarm` from
@@ -41,7 +52,8 @@ class GuardSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     u_limit: float = Field(default=6.4, gt=0, le=10.0, description="motor command bound [V]")
-    timeout_s: float = Field(default=0.05, gt=0, description="trip when no valid command for this long [s]")
+    timeout_s: float = Field(default=0.05, gt=0, description="freshness budget: a command answering an older "
+                             "sample is rejected; trip when the newest accepted one answers an older sample [s]")
 
 
 @dataclass(frozen=True)
@@ -65,8 +77,9 @@ class CommandGuard:
     tripped: bool = False
     reason: str = "not armed"
     counters: Counter = field(default_factory=Counter)
-    _last_valid_t: float = -math.inf
+    _fresh_t: float = -math.inf  # the arm, or the sample time of the newest accepted command
     _command: tuple[float, bool, bool] = SAFE
+    _command_sample_t: float = -math.inf
     owner: str | None = None
     #: Reason of the most recent trip (history: kept through disarm and re-arm until the next trip).
     last_trip: str = ""
@@ -81,8 +94,8 @@ class CommandGuard:
             self.counters["arm_refused_owned"] += 1
             return False
         self.armed, self.tripped, self.reason, self.owner = True, False, "", nonce
-        self._last_valid_t = t
-        self._command = SAFE
+        self._fresh_t = t
+        self._command, self._command_sample_t = SAFE, -math.inf
         self.counters["armed"] += 1
         return True
 
@@ -105,8 +118,14 @@ class CommandGuard:
             return True
         return False
 
-    def accept(self, t: float, u: float, sol_y: bool, sol_z: bool, nonce: str | None = None) -> bool:
-        """Offer a command received at time ``t`` carrying ``nonce``; return whether it was accepted."""
+    def accept(self, t: float, u: float, sol_y: bool, sol_z: bool, nonce: str | None = None,
+               sample_t: float | None = None) -> bool:
+        """Offer a command received at time ``t`` carrying ``nonce``; return whether it was accepted.
+
+        ``sample_t`` is the time (on the same clock as ``t``) of the sample the
+        command answers; None when the command names none or the actuator side
+        no longer knows that sample.
+        """
         if not math.isfinite(u):
             self.counters["rejected_nonfinite"] += 1
             return False
@@ -120,19 +139,30 @@ class CommandGuard:
             # Not from the instance that armed the guard: it neither moves the machine nor feeds the watchdog.
             self.counters["rejected_foreign"] += 1
             return False
+        if sample_t is None or math.isnan(sample_t):
+            self.counters["rejected_undated"] += 1
+            return False
+        if t - sample_t > self.settings.timeout_s:
+            # Computed from a state of the machine older than the budget: not a fresh command.
+            self.counters["rejected_stale"] += 1
+            return False
+        if sample_t < self._command_sample_t:
+            self.counters["rejected_superseded"] += 1
+            return False
         limit = self.settings.u_limit
         if abs(u) > limit:
             self.counters["clamped"] += 1
             u = math.copysign(limit, u)
-        self._command = (u, bool(sol_y), bool(sol_z))
-        self._last_valid_t = t
+        self._command, self._command_sample_t = (u, bool(sol_y), bool(sol_z)), sample_t
+        # An answer to a sample from before the arm is fresh, but the watchdog never runs backwards.
+        self._fresh_t = max(self._fresh_t, sample_t)
         self.counters["accepted"] += 1
         return True
 
     def output(self, t: float) -> GuardOutput:
         """What to apply at time ``t``: the last accepted command, or the safe state."""
-        if self.armed and not self.tripped and t - self._last_valid_t > self.settings.timeout_s:
-            self.trip(f"no valid command for {t - self._last_valid_t:.3f} s")
+        if self.armed and not self.tripped and t - self._fresh_t > self.settings.timeout_s:
+            self.trip(f"no valid command for {t - self._fresh_t:.3f} s")
         if not self.armed or self.tripped:
             return GuardOutput(*SAFE, armed=self.armed, tripped=self.tripped, reason=self.reason,
                                last_trip=self.last_trip)

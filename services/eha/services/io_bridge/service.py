@@ -27,6 +27,7 @@ Time ``t`` is monotonic seconds since the service started.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from typing import Literal
@@ -51,6 +52,8 @@ from eha.settings import ServiceSettings
 from eha.stats import LatencyStats
 
 log = logging.getLogger(__name__)
+
+SAMPLE_TIMES = 4096  # > 1 s at the highest rate: any answer to an older sample is stale
 
 
 class IoBridgeSettings(ServiceSettings):
@@ -109,6 +112,9 @@ class IoBridgeService(Service):
         self._applied = (0.0, False, False, None, False, False)
         self.latency = LatencyStats()
         self.read_time = LatencyStats()
+        # (seq, t) of the recent samples, by seq modulo the size: the guard dates a command by the
+        # sample it answers. An answer to a sample no longer in it is far older than any budget.
+        self._sample_times: list[tuple[int, float]] = [(-1, 0.0)] * SAMPLE_TIMES
 
     def now(self) -> float:
         return time.perf_counter() - self._t0
@@ -139,12 +145,20 @@ class IoBridgeService(Service):
             if cmd.reply_to is not None and cmd.reply_to > self._seq:
                 self.decoder.reject(self.keys.actuator_command, f"reply_to {cmd.reply_to} is in the future")
                 return
-            if self.guard.accept(self.now(), cmd.u, cmd.sol_y, cmd.sol_z, cmd.nonce):
+            sample_t = self._sample_time(cmd.reply_to)
+            if self.guard.accept(self.now(), cmd.u, cmd.sol_y, cmd.sol_z, cmd.nonce, sample_t):
                 self._command_reply_to = cmd.reply_to
                 if cmd.reply_to is not None:
                     self._last_reply_to = max(self._last_reply_to, cmd.reply_to)
             else:
                 self.count("commands_rejected")
+
+    def _sample_time(self, seq: int | None) -> float | None:
+        """When sample ``seq`` was read (None for none; -inf if it is no longer known: stale)."""
+        if seq is None:
+            return None
+        known, t = self._sample_times[seq % SAMPLE_TIMES]
+        return t if known == seq else -math.inf
 
     def _cmd_arm(self, req: Request):
         with self._lock:
@@ -214,6 +228,7 @@ class IoBridgeService(Service):
                 applied_sol_y=sol_y, applied_sol_z=sol_z, applied_reply_to=reply_to, armed=armed,
                 tripped=tripped,
             )
+            self._sample_times[self._seq % SAMPLE_TIMES] = (self._seq, t)
             self._published_at = time.perf_counter()
         self.publish(self.keys.sensor_raw, sample)
         self.count("samples")

@@ -143,7 +143,9 @@ class SimulatorService(Service):
             if cmd.reply_to is not None and cmd.reply_to > self._seq:
                 self.decoder.reject(self.keys.actuator_command, f"reply_to {cmd.reply_to} is in the future")
                 return
-            if self.guard.accept(self._t, cmd.u, cmd.sol_y, cmd.sol_z, cmd.nonce):
+            # Sample k was taken at k * dt: the guard judges the command's freshness by it.
+            sample_t = None if cmd.reply_to is None else cmd.reply_to * self.dt
+            if self.guard.accept(self._t, cmd.u, cmd.sol_y, cmd.sol_z, cmd.nonce, sample_t):
                 self._command_reply_to = cmd.reply_to
                 if cmd.reply_to is not None:
                     self._last_reply_to = max(self._last_reply_to, cmd.reply_to)
