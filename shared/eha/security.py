@@ -452,8 +452,8 @@ def serve_hub_status(session, rig: str, block: dict):
     return session.declare_queryable(key, on_query)
 
 
-def require_secure_hub(session, rig: str, timeout: float = 5.0) -> None:
-    """Raise :class:`InsecureConfig` unless the hub reports this library's ACL for ``rig`` in force."""
+def require_secure_hub(session, rig: str, timeout: float = 5.0) -> str:
+    """The digest of the hub's ACL; :class:`InsecureConfig` unless it is this library's ACL for ``rig`` in force."""
     from .codec import decode_strict
     from .keys import Keys
     from .messages import ServiceStatus
@@ -468,7 +468,7 @@ def require_secure_hub(session, rig: str, timeout: float = 5.0) -> None:
         if status.config.get("acl_digest") != expected:
             raise InsecureConfig(f"the hub enforces a different access-control table "
                                  f"({status.config.get('acl_digest')} != {expected}): same eha version on both?")
-        return
+        return expected
     raise InsecureConfig(f"no secure hub answered within {timeout:g} s: refusing to run without access control")
 
 

@@ -487,10 +487,12 @@ def run_services(specs: list[tuple[type[Service], ServiceSettings]]) -> int:
             try:
                 if process.zenoh.mode != "client":
                     raise InsecureConfig("a secure service joins the hub as a client (the hub is `eha hub`)")
-                require_secure_hub(session, process.zenoh.rig)
+                digest = require_secure_hub(session, process.zenoh.rig)
             except InsecureConfig as exc:
                 log.error("%s refuses to start secure: %s", names, exc)
                 return 3
+            log.info("%s: secure as %r via %s: the hub enforces access control %s", names,
+                     process.zenoh.security.user, ", ".join(process.zenoh.connect), digest)
         host = ServiceHost(specs, session)
 
         starting = True

@@ -369,7 +369,7 @@ def up(
     from eha.client import alive_services, request, service_status
     from eha.codec import Decoder
     from eha.messages import ControlStatus
-    from eha.security import InsecureConfig, open_hub, service_overrides
+    from eha.security import InsecureConfig, open_hub, require_secure_hub, service_overrides
     from eha.zenoh_config import hub_settings
 
     tgt = target(ctx)
@@ -442,6 +442,7 @@ def up(
                 trace.add(msg)
 
     interrupted = False
+    security_line = ""
     run_wall_s: float | None = None
     previous_handlers = _stop_on_sigterm()
     try:
@@ -463,6 +464,14 @@ def up(
             if time.monotonic() > deadline:
                 fail(f"services not up after {start_timeout:g} s: missing {sorted(set(names) - set(alive))}")
             time.sleep(0.3)
+        if secure_dir is not None:
+            # Every service checked this digest before it went alive (else exit 3, see above).
+            try:
+                acl = require_secure_hub(hub, tgt.rig)
+            except InsecureConfig as exc:
+                fail(f"refusing to run: {exc}", code=3)
+            security_line = (f"{'security':22s} TLS (mutual), a password per role, access control {acl} "
+                             f"enforced by the hub and checked by each of the {len(names)} services")
         if "dashboard" in names:
             typer.echo(f"dashboard: http://{dashboard_listen}/")
         sub = hub.declare_subscriber(key, on_status)
@@ -527,6 +536,8 @@ def up(
     typer.echo("summary" + (" (interrupted)" if interrupted else "") + ":")
     for line in format_summary(summary):
         typer.echo(f"  {line}")
+    if security_line:
+        typer.echo(f"  {security_line}")
     if trace.note:
         typer.secho(f"  run ended early: {trace.note}", fg=typer.colors.RED)
         typer.echo("  (the loop missed its command deadline: on a busy machine try --rt 20 as root,"
