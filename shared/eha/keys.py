@@ -32,10 +32,12 @@ _SEGMENT = re.compile(r"^[A-Za-z0-9_\-]+$")
 #: The hub endpoint of one machine (``eha up``); here, not in zenoh_config, so the CLI starts without pydantic.
 DEFAULT_HUB = "tcp/127.0.0.1:7447"
 
-#: Streams whose every sample the consumers need (a gap restarts the denoiser's and the fault
-#: detector's windows): their publishers wait on a full transmission queue (Zenoh congestion
-#: control BLOCK) instead of dropping the sample. Key suffixes below ``eha/<rig>/``.
-LOSSLESS_STREAMS = ("sensor/raw",)
+#: Streams whose every sample the consumers need: their publishers wait on a full transmission
+#: queue (Zenoh congestion control BLOCK) instead of dropping the sample. ``sensor/raw``: a gap
+#: restarts the denoiser's and the fault detector's windows. ``fault/dof``: every status is a
+#: decision; a detector that catches up on a backlog (or is fed a replay) publishes a burst of
+#: them, and with DROP a busy machine lost some of the burst. Key suffixes below ``eha/<rig>/``.
+LOSSLESS_STREAMS = ("sensor/raw", "fault/dof")
 
 #: The services that may run; their names appear in liveliness and status keys.
 SERVICES = ("simulator", "io-bridge", "controller", "denoiser", "fault-detector", "tuner", "recorder", "foxglove",

@@ -16,7 +16,7 @@ from eha.processes import stop_processes
 from eha.recording_mcap import read_mcap_manifest
 from eha.recordings import iter_messages
 
-from .conftest import Rig
+from .conftest import Rig, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -25,10 +25,10 @@ INPUTS = ["sensor_raw"]  # the flow balance needs only the samples (each carries
 
 
 def counters(rig: Rig, instance: str) -> dict[str, int]:
-    return next(s.counters for s in service_status(rig.session, rig.keys) if s.instance == instance)
+    """The counters of ``instance``; empty if it did not answer within the status timeout."""
+    return next((s.counters for s in service_status(rig.session, rig.keys) if s.instance == instance), {})
 
 
-@pytest.mark.unstable  # at max speed the fresh detector received 10287 of 10543 replayed samples in one of two CI-equivalent runs
 def test_replay_at_max_speed_reproduces_the_live_detections(rig, tmp_path):
     path = tmp_path / "leak.mcap"
     # A fresh detector on another rig, fed by the replay only (started now: start-ups run in parallel).
@@ -66,20 +66,17 @@ def test_replay_at_max_speed_reproduces_the_live_detections(rig, tmp_path):
     manifest = read_mcap_manifest(path)
     assert manifest.complete
     recorded = {n: [m for s, m in iter_messages(path, [n])] for n in manifest.streams}
-    # Under load the transport may lose samples on the way to the live detector (the simulator
-    # publishes with congestion control DROP); each hole restarts its estimate, and a status of a
-    # restarted estimate has a window shorter than window_s starting at the first sample after the
-    # hole. The replay starts there: the fresh detector then gets the samples the live one had.
+    # A hole in the live detector's input (none expected: sensor/raw is lossless, and the detector
+    # subscribed before the first sample) would restart its estimate; a status of a restarted
+    # estimate has a window shorter than window_s starting at the first sample after the hole.
+    # The replay starts at the last such start: the fresh detector gets the samples the live one had.
     short = [m.window_t0 for m in recorded["fault_dof"] if m.window_t1 - m.window_t0 < 10.0 - 1e-9]
     t_start = max(short)
     assert t_start in {m.t for m in recorded["sensor_raw"]}
+    # The recorder has every sample since then (sensor/raw is published with congestion control BLOCK
+    # and its backlog holds the run), so the recording holds every input the live detector had.
     seq = np.array([m.seq for m in recorded["sensor_raw"] if m.t >= t_start])
-    holes = int((np.diff(seq) != 1).sum())
-    if holes:
-        # The same DROP loses samples to the recorder at times: then the live detector's inputs
-        # are not all in the recording and there is nothing to compare against (seen at load 40).
-        pytest.skip(f"the recorder lost samples upstream in {holes} places since {t_start} s "
-                    "(transport congestion control DROP under load): the live inputs are not all recorded")
+    assert (np.diff(seq) == 1).all(), f"the recording has holes in sensor_raw since {t_start} s"
     print(f"live detector: {live_counters.get('sequence_gaps', 0)} sequence gaps, last restart at {t_start} s")
 
     replayed = other.collect(other.keys.fault_dof, FaultStatus)
@@ -94,14 +91,18 @@ def test_replay_at_max_speed_reproduces_the_live_detections(rig, tmp_path):
         # Every live status whose block ended within the recording must come back.
         expected = [m for m in recorded["fault_dof"] if t_start <= m.window_t0 and m.t <= last_t - 0.05]
         got = replayed.wait_for(lambda xs: len(xs) >= len(expected), 60.0)
-        c = counters(other, "fault-detector")
+        # The samples after the last complete block may reach the detector's worker in a later
+        # wake-up than that block's status: wait until it has taken as many as were replayed.
+        replayed_n = {name: sum(m.t >= t_start for m in recorded[name]) for name in INPUTS}
+        c = wait_until(lambda: counters(other, "fault-detector"),
+                       lambda c: all(c.get(f"received:{getattr(other.keys, n)}", 0) >= replayed_n[n] for n in INPUTS),
+                       10.0, "every replayed sample received")
     finally:
         replayed.close()
         stop_processes([rig.procs.pop("replay-target")])
     # Nothing lost at --speed max: the detector received every replayed message, without a hole.
     for name in INPUTS:
-        replayed_n = sum(m.t >= t_start for m in recorded[name])
-        assert c[f"received:{getattr(other.keys, name)}"] == replayed_n, (name, c)
+        assert c[f"received:{getattr(other.keys, name)}"] == replayed_n[name], (name, c)
     assert c.get("sequence_gaps", 0) == 0
     assert any(m.detected and m.fault_type == "internal_leakage" for m in expected)
     strip = {"source", "seq"}  # the fresh detector numbers its statuses from 1
