@@ -1,23 +1,33 @@
 """The closed loop across two network namespaces: TLS + authentication + ACL against plain TCP.
 
-    sudo python tools/bench/bench_two_hosts.py [--rates 100 1000] [--profile step-0.05] [--repeats 1]
+    sudo python tools/bench/bench_two_hosts.py [--rates 100 1000] [--profile step-0.05] [--repeats 1] [--rt 20]
 
 Builds a "workstation" and a "pi" namespace joined by a veth pair (a private
 10.x subnet that exists only inside them), runs the hub and the controller in
-"workstation" and the simulator (paced real time) in "pi", and runs the
-profile once per transport and rate, both transports in the same run:
+"workstation" and the simulator (``timing=realtime``: the wall clock rules, a
+late command is held, as on the rig) in "pi", and runs the profile once per
+repeat, rate and transport, both transports in the same run and interleaved
+(for each repeat and rate: TLS, then TCP, each with a fresh hub, controller and
+simulator), so that both see the same machine load:
 
 * ``tls``: the secure deployment (TLS with client certificates, usrpwd, the
   generated access control at the hub; services are clients of the hub);
 * ``tcp``: the same topology in clear text without authentication or ACL.
 
 Reported per run, from the simulator's counters: sensor-publish ->
-command-received latency (median, p99, p99.9, max), the late-command rate
-(commands that arrived after their sample's step, per armed step) and the
-guard trips (a run the guard's 50 ms watchdog ended has no latency figures). On a shared machine the
-absolute figures carry the other processes' load: compare TLS with TCP
-measured in the same run (the ratio column), and re-run on an idle machine.
-The namespaces are deleted on exit, also on failure.
+command-received latency (median, p99, p99.9, max) of the commands that
+arrived while their sample was the current one (the simulator times only
+those), the late-command rate (commands that arrived after their sample's
+step, per armed step; ``simlate``: those whose deadline the simulator itself
+reached late, counted apart as it does), the
+commands the guard rejected as stale (answering a sample older than its 50 ms
+budget) and the guard trips; a run the guard ended early says so with the
+controller's note, and its latency figures cover only the part that ran. On a
+shared machine the absolute figures carry the other processes' load: compare
+TLS with TCP measured in the same run (the ratio column, per repeat and rate),
+and re-run on an idle machine. ``--rt N`` runs the services with SCHED_FIFO
+priority N (root), as on a rig. The namespaces are deleted on exit, also on
+failure.
 """
 
 from __future__ import annotations
@@ -25,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import random
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -32,7 +43,8 @@ import time
 import uuid
 from pathlib import Path
 
-PORT = 7447
+PORT = 7447  # inside the namespaces: nothing else listens there
+TRANSPORTS = ("tls", "tcp")
 
 
 def ip(*args: str) -> None:
@@ -84,19 +96,20 @@ def drive(args: argparse.Namespace) -> int:
         ack = request(session, keys.command("control", "run"), {"profile": args.profile}, timeout=10.0)
         if not ack.ok:
             raise RuntimeError(ack.message)
-        seen = 0
-        while True:
+        seen, note = 0, None
+        while note is None:
             n = len(payloads)
-            if any(decode_strict(ControlStatus, p).done for p in payloads[seen:n]):
-                break
+            note = next((m.note for m in (decode_strict(ControlStatus, p) for p in payloads[seen:n]) if m.done),
+                        None)
             seen = n
             if time.monotonic() > deadline + float(ack.state["duration_s"]):
                 raise TimeoutError("run not done")
-            time.sleep(0.2)
+            if note is None:
+                time.sleep(0.2)
         sub.undeclare()
         time.sleep(0.5)  # the run's disarm follows its last command
         sim = next(s for s in service_status(session, keys) if s.service == "simulator")
-        print(json.dumps(sim.counters))
+        print(json.dumps({"counters": sim.counters, "note": note}))
     finally:
         session.close()
     return 0
@@ -105,7 +118,11 @@ def drive(args: argparse.Namespace) -> int:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rates", type=float, nargs="+", default=[100.0, 1000.0])
-    parser.add_argument("--profile", default="step-0.05")
+    parser.add_argument("--profile", default="step-0.05", help="profile name or a time,velocity CSV path")
+    parser.add_argument("--repeats", type=int, default=1, help="runs per rate and transport")
+    parser.add_argument("--transports", nargs="+", choices=TRANSPORTS, default=list(TRANSPORTS))
+    parser.add_argument("--rt", type=int, choices=range(1, 100), metavar="PRIO",
+                        help="SCHED_FIFO priority of the services (root)")
     parser.add_argument("--drive", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--rig", help=argparse.SUPPRESS)
     parser.add_argument("--hub", help=argparse.SUPPRESS)
@@ -126,62 +143,73 @@ def main() -> int:
         namespaces += [ws, pi]
         keydir = tmp / "secure"
         security.init_directory(keydir, {"workstation": [ws_addr], "pi": [pi_addr]}, rig="bench")
-        for transport in ("tls", "tcp"):
-            rig = f"b{tag}{transport}"
-            hub = f"{transport}/{ws_addr}:{PORT}"
-            secure = transport == "tls"
-            hub_cmd = ["-c", "from eha.cli.main import app; app()", "--rig", rig, "--hub", hub]
-            if secure:
-                hub_cmd += ["--secure-dir", str(keydir), "--secure-host", "workstation"]
-            procs = {}
+        for repeat in range(args.repeats):
+            for rate in args.rates:
+                for transport in args.transports:
+                    run = f"{transport}-{rate:g}hz-{repeat}"
+                    rig = f"b{tag}{transport}{repeat}{int(rate)}"
+                    hub = f"{transport}/{ws_addr}:{PORT}"
+                    secure = transport == "tls"
+                    procs = {}
 
-            def spawn(name: str, ns: str, cmd: list[str]) -> None:
-                with open(tmp / f"{transport}-{name}.log", "ab") as log:
-                    procs[name] = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *cmd],
-                                                   stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                    def spawn(name: str, ns: str, cmd: list[str]) -> None:
+                        with open(tmp / f"{run}-{name}.log", "ab") as log:
+                            procs[name] = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *cmd],
+                                                           stdout=log, stderr=subprocess.STDOUT,
+                                                           stdin=subprocess.DEVNULL)
 
-            def service(name: str, host: str, *extra: str) -> list[str]:
-                cmd = ["-m", f"eha.services.{name}", "--connect", hub, "--rig", rig, "--set", "zenoh.listen=[]",
-                       *extra]
-                return cmd + (security.service_overrides(keydir, host, name) if secure else ["--mode", "client"])
+                    def service(name: str, host: str, *extra: str) -> list[str]:
+                        cmd = ["-m", f"eha.services.{name}", "--connect", hub, "--rig", rig,
+                               "--set", "zenoh.listen=[]", *extra]
+                        if args.rt is not None:
+                            cmd += ["--set", f"realtime_priority={args.rt}"]
+                        return cmd + (security.service_overrides(keydir, host, name) if secure
+                                      else ["--mode", "client"])
 
-            try:
-                spawn("hub", ws, hub_cmd + ["hub"])
-                spawn("controller", ws, service("controller", "workstation"))
-                for rate in args.rates:
-                    spawn("simulator", pi, service("simulator", "pi", "--set", "timing=realtime",
-                                                   "--set", f"rate_hz={rate}"))
+                    hub_cmd = ["-c", "from eha.cli.main import app; app()", "--rig", rig, "--hub", hub]
+                    if secure:
+                        hub_cmd += ["--secure-dir", str(keydir), "--secure-host", "workstation"]
                     drive_cmd = [sys.executable, __file__, "--drive", "--rig", rig, "--hub", hub,
                                  "--profile", args.profile]
                     if secure:
                         drive_cmd += ["--secure-dir", str(keydir)]
-                    out = subprocess.run(["ip", "netns", "exec", ws, *drive_cmd], capture_output=True,
-                                         text=True, timeout=600)
+                    try:
+                        spawn("hub", ws, hub_cmd + ["hub"])
+                        spawn("controller", ws, service("controller", "workstation"))
+                        spawn("simulator", pi, service("simulator", "pi", "--set", "timing=realtime",
+                                                       "--set", f"rate_hz={rate}"))
+                        out = subprocess.run(["ip", "netns", "exec", ws, *drive_cmd], capture_output=True,
+                                             text=True, timeout=600)
+                    finally:
+                        stop_processes(procs.values())
                     if out.returncode != 0:
-                        raise RuntimeError(f"{transport} {rate:g} Hz: {out.stderr[-2000:]}")
-                    sim = json.loads(out.stdout.strip().splitlines()[-1])
-                    print(f"{transport} {rate:g} Hz simulator counters: {json.dumps(sim)}", flush=True)
-                    results.append((transport, rate, sim))
-                    stop_processes([procs.pop("simulator")])
-            finally:
-                stop_processes(procs.values())
+                        raise RuntimeError(f"{run}: {out.stderr[-2000:]} (logs in {tmp})")
+                    res = json.loads(out.stdout.strip().splitlines()[-1])
+                    print(f"{run}: note {res['note']!r}, simulator counters {json.dumps(res['counters'])}",
+                          flush=True)
+                    results.append((repeat, rate, transport, res["counters"], res["note"]))
     finally:
         for ns in namespaces:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=10)
+        shutil.rmtree(tmp / "secure", ignore_errors=True)  # this run's keys; the logs stay
+        print(f"logs in {tmp}", flush=True)
 
-    print(f"profile {args.profile!r}, simulator paced in real time in 'pi', controller + hub in 'workstation'")
-    print(f"{'transport':9s} {'rate':>6s} {'p50 us':>8s} {'p99 us':>8s} {'p99.9 us':>9s} {'max us':>8s} "
-          f"{'late %':>7s} {'trips':>5s} {'p50 vs tcp':>10s}")
-    tcp = {rate: sim for transport, rate, sim in results if transport == "tcp"}
-    for transport, rate, sim in results:
-        # A run the guard ended at once (a missed deadline) has no latency figures: shown as '-'.
+    print(f"profile {args.profile!r}, simulator in real time in 'pi', controller + hub in 'workstation'"
+          + (f", SCHED_FIFO {args.rt}" if args.rt else ""))
+    print(f"{'run':>3s} {'transport':9s} {'rate':>6s} {'p50 us':>8s} {'p99 us':>8s} {'p99.9 us':>9s} "
+          f"{'max us':>8s} {'late %':>7s} {'simlate %':>9s} {'stale':>5s} {'trips':>5s} {'p50 vs tcp':>10s}  note")
+    tcp = {(repeat, rate): sim for repeat, rate, transport, sim, _ in results if transport == "tcp"}
+    for repeat, rate, transport, sim, note in results:
         fig = [str(sim.get(f"latency_{q}_us", "-")) for q in ("p50", "p99", "p999", "max")]
-        late = 100.0 * sim.get("late_commands", 0) / max(1, sim.get("armed_steps", 0))
-        base = tcp.get(rate, {}).get("latency_p50_us")
+        steps = max(1, sim.get("armed_steps", 0))
+        late = 100.0 * sim.get("late_commands", 0) / steps
+        sim_late = 100.0 * sim.get("late_commands_simulator_behind", 0) / steps
+        base = tcp.get((repeat, rate), {}).get("latency_p50_us")
         ratio = f"{sim['latency_p50_us'] / base:.2f}" if base and "latency_p50_us" in sim else "-"
-        print(f"{transport:9s} {rate:6g} {fig[0]:>8s} {fig[1]:>8s} {fig[2]:>9s} {fig[3]:>8s} {late:7.3f} "
-              f"{sim.get('guard_trips', 0):5d} {ratio:>10s}")
-    print("note: on a shared machine the figures carry its load; compare rows of the same run")
+        print(f"{repeat:3d} {transport:9s} {rate:6g} {fig[0]:>8s} {fig[1]:>8s} {fig[2]:>9s} {fig[3]:>8s} "
+              f"{late:7.3f} {sim_late:9.3f} {sim.get('guard_rejected_stale', 0):5d} {sim.get('guard_trips', 0):5d} "
+              f"{ratio:>10s}  {note or 'completed'}")
+    print("note: on a shared machine the figures carry its load; compare rows of the same repeat and rate")
     return 0
 
 
