@@ -62,6 +62,8 @@ class Service:
     name = "service"
     #: Loop hops this service stamps when ``hop_trace_dir`` is set (see :mod:`eha.hops`).
     loop_hops: tuple[str, ...] = ()
+    #: Counters in the status from the start, at 0: ``eha status`` shows "none yet" as 0, not as absent.
+    counter_names: tuple[str, ...] = ()
 
     @classmethod
     def role(cls, settings: ServiceSettings) -> str:
@@ -76,7 +78,7 @@ class Service:
         self.keys = Keys(settings.zenoh.rig)
         self.instance = settings.instance or self.name
         self.decoder = Decoder()
-        self.events: Counter[str] = Counter()
+        self.events: Counter[str] = Counter(dict.fromkeys(self.counter_names, 0))
         self._events_lock = threading.Lock()
         self._declared: list[Any] = []
         self._workers: list[threading.Thread] = []

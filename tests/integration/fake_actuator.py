@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from eha.codec import encode
 from eha.messages import Ack, ActuatorCommand, ActuatorState, SensorSample
@@ -27,7 +29,8 @@ class FakeActuator:
         self.hung: list = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self.paused = threading.Event()  # set: the stream holds (the test publishes the next sample itself)
+        self._paused = threading.Event()  # set: the stream holds (see held)
+        self._stream_lock = threading.Lock()  # held by the stream thread while it publishes a sample
         self._entities = [
             session.declare_subscriber(keys.actuator_command, self._on_command),
             session.declare_queryable(keys.command("actuator", "arm"), self._on_arm),
@@ -69,6 +72,20 @@ class FakeActuator:
         self._pub.put(encode(SensorSample(source=self.name, seq=k, t=k * DT if t is None else t, p_a=1.0e6,
                                           p_b=1.0e6, x=pos, dt=DT)))
 
+    @contextmanager
+    def held(self) -> Iterator[int]:
+        """Hold the stream while inside: the test publishes the next samples itself.
+
+        Yields the seq of the next sample. On entry no sample of the stream is still being
+        published, so nothing the stream sent can arrive after the test's own samples.
+        """
+        with self._stream_lock:
+            self._paused.set()
+        try:
+            yield self.now()
+        finally:
+            self._paused.clear()
+
     def state(self, armed: bool, tripped: bool, reason: str = "", source: str | None = None) -> None:
         with self._lock:
             t, k = self.k * DT, self.k
@@ -80,8 +97,9 @@ class FakeActuator:
         next_t = time.perf_counter()
         while not self._stop.is_set():
             try:
-                if not self.paused.is_set():
-                    self.sample()
+                with self._stream_lock:
+                    if not self._paused.is_set():
+                        self.sample()
             except Exception:  # the test's session closed under the thread: nothing left to drive
                 return
             next_t += DT

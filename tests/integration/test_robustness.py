@@ -20,6 +20,7 @@ from eha.client import request
 from eha.codec import decode_strict, encode
 from eha.messages import ControlStatus, FaultStatus, JoystickSample, ServiceStatus
 
+from .conftest import wait_until
 from .fake_actuator import FakeActuator
 
 pytestmark = pytest.mark.integration
@@ -108,27 +109,28 @@ def test_a_disarm_that_never_answers_costs_no_thread_per_sample(rig):
         assert time.monotonic() - t0 < 10.0
 
 
-@pytest.mark.unstable  # failed in both CI-equivalent runs of the session (spike superseded; source_restarts counter missing)
 def test_one_wild_seq_a_foreign_trip_and_a_position_spike_do_not_end_or_wreck_a_run(rig):
     with controller(rig) as (act, proc):
         status = rig.collect(rig.keys.control_status, ControlStatus)
         try:
             assert cmd(rig, "run", profile="step-0.05", mode="reference").ok  # 1 s at ref 0, then 0.05 m/s
             cmds = act.wait_commands(lambda cs: len(cs) > 100, 10.0)
+            # Each bad sample is sent alone, the stream held until the controller has taken it:
+            # a busy controller supersedes a sample by its successor (subscribe_latest).
             # A spike of x + 0.5 m while the reference is 0: answered with the held output.
-            act.paused.set()
-            time.sleep(0.05)
-            k = act.now()
-            act.sample(x=0.5)  # the next sample of the stream, 0.5 m away
-            # The stream resumes only once the spike is answered: a busy controller supersedes
-            # a sample by its successor (subscribe_latest), which would hide the spike.
-            act.wait_commands(lambda cs: any(c.reply_to == k for c in cs), 5.0)
-            act.paused.clear()
+            with act.held() as k:
+                act.sample(x=0.5)  # the next sample of the stream, 0.5 m away
+                act.wait_commands(lambda cs: any(c.reply_to == k for c in cs), 5.0)
             spike = [c for c in act.answered() if c.reply_to == k]
             before = [c for c in act.answered() if c.reply_to < k]
             assert spike and spike[0].u == before[-1].u and abs(spike[0].u) < 0.1
-            # One sample with seq = 2**62: the real stream after it is answered at once.
-            act.sample(seq=2**62)
+            # One sample with seq = 2**62 (a restart of the source; not answered: its time is not
+            # the run's), then the real stream (a restart again), whose samples are answered at once.
+            with act.held():
+                act.sample(seq=2**62)
+                wait_until(lambda: status_of(rig, "controller")[1],
+                           lambda st: st is not None and st.counters["source_restarts"] >= 1, 10.0,
+                           "the wild seq counted as a restart")
             k = act.now()
             cmds = act.wait_commands(lambda cs: any(c.reply_to and k + 200 <= c.reply_to < 2**61 for c in cs), 10.0)
             # A tripped state from another source does not end the run.

@@ -80,6 +80,11 @@ class ControllerService(Service):
 
     name = "controller"
     loop_hops = ("received", "woken", "decoded", "computed", "commanded")
+    # The robustness counters of docs/robustness.md.
+    counter_names = ("runs", "source_restarts", "restarts_held", "sequence_gaps", "position_rebased",
+                     "implausible_samples", "held_outputs", "rejected_unanswered", "actuator_state_foreign_source",
+                     "runs_ended_by_guard_trip", "runs_ended_by_outside_disarm", "runs_ended_by_actuator_restart",
+                     "dof_latched", "fault_status_unusable", "trial_reverts")
 
     def __init__(self, settings: ControllerSettings, session) -> None:
         super().__init__(settings, session)
