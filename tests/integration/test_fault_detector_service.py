@@ -239,11 +239,19 @@ def counters_of(rig, instance):
 
 
 def assert_applied_is_the_controllers_command(samples, commands):
-    """Each sample reports the command it answered (lock-step: no hold), clamped by the guard."""
+    """Each sample reports the command it answered (lock-step: no hold), clamped by the guard.
+
+    Except over the step at arming: lock-step does not wait there (the sample published at
+    arming belongs to no run), so that step applies whatever the guard accepted since the arm,
+    possibly the controller's provisional answer to a sample from just before it.
+    """
     by_reply = {c.reply_to: c for c in commands}
     armed = [m for m in samples if m.armed and not m.tripped and m.applied_reply_to is not None]
     assert len(armed) > 1000
+    armed_seqs = {m.seq for m in samples if m.armed}
     for m in armed:
+        if m.seq - 1 not in armed_seqs:  # the step at arming (or one the test session lost the sample of)
+            continue
         assert m.applied_reply_to == m.seq - 1
         c = by_reply.get(m.applied_reply_to)
         if c is not None:  # the test session may have lost it
