@@ -31,7 +31,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     res, notes = run_battery(a.plants, a.hours, a.jobs, a.fractal_every,
-                             progress=lambda k, n: print(f"rig {k}/{n}", file=sys.stderr, flush=True))
+                             progress=lambda done, total: print(f"{done:.0f} of {total:.0f} simulated s",
+                                                               file=sys.stderr, flush=True))
     cmd = (f"python tools/validate_detection_battery.py --plants {a.plants} --hours {a.hours:g} --jobs {a.jobs} "
            f"--fractal-every {a.fractal_every}")
     text = f"Command: `{cmd}` ({time.perf_counter() - t0:.0f} s wall on the shared machine).\n\n" + report(

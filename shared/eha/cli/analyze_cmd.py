@@ -133,16 +133,16 @@ def sample_rate(cols: dict[str, np.ndarray], rate: float | None) -> float:
     return 1000.0
 
 
-def analysed_signal(cols, column, model, dt, src: Path):
-    """The signal to analyse and a label for it; a NaN, infinite or empty cell is refused naming its row."""
+def analysed_signal(cols, column, model, dt, src: Path, notes: list[str]):
+    """The signal to analyse and a label for it; a NaN, infinite or empty cell is refused naming its row.
+    What the user should know about the choice is appended to ``notes``."""
     from eha.cli.denoise_cmd import refuse_non_finite
     from eha.detection.signals import SIGNALS, monitored_signal
 
     first_line = 2 if src.suffix.lower() == ".csv" else None
     if column is None and len(cols) == 1:
         column = next(iter(cols))  # a 1-D array (or one column): analysed as it is
-        typer.echo(f"{src}: one column, analysed as it is (a p_b/p_a/x column would be conditioned first)",
-                   err=True)
+        notes.append(f"{src}: one column, analysed as it is (a p_b/p_a/x column would be conditioned first)")
     if column is not None:
         if column not in cols:
             raise typer.BadParameter(f"no column {column!r} in {sorted(cols)}", param_hint="--column")
@@ -256,6 +256,8 @@ def analyze(
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots."),
 ) -> None:
     """Fractal dimensions, wavelet statistics and Degree of Fault of a recording (thesis ch. 4)."""
+    import sys
+
     import numpy as np
 
     from eha.detection.dof import INDICATOR_NAMES, degree_of_fault_trajectory
@@ -267,49 +269,77 @@ def analyze(
         raise typer.BadParameter("overlap must be smaller than the frame", param_hint="--overlap")
     if 4 * 16 > frame:
         raise typer.BadParameter("the frame needs at least 64 samples (lags up to 16)", param_hint="--frame")
-    cols = read_recording(input)
-    model = load_calibration(calibration)
-    hz = sample_rate(cols, rate)
-    dt = 1.0 / hz
-    x, label = analysed_signal(cols, column, model, dt, input)
-    cal_hz = calibration_rate(model, packaged=calibration is None)
-    if cal_hz is not None and abs(hz - cal_hz) > 1e-6 * cal_hz:
-        typer.secho(f"warning: {input.name} is sampled at {hz:g} Hz, the calibration at {cal_hz:g} Hz: its "
+    # Progress on stderr, one step per stage. The analysis is a few vectorised calls (under a tenth of the
+    # time on a long CSV, by cProfile); reading, conditioning and the plots take the rest, and none of them
+    # splits exactly into chunks, so stages are what can be reported honestly. Always on: click draws the
+    # bar only on a terminal (elsewhere it writes the label once), and a short file's stages pass in well
+    # under a second. Notes wait until the bar has ended its line.
+    stages = ["reading", "conditioning", "fractal, wavelet and DoF analysis", *(["plots"] if plots else [])]
+    notes: list[str] = []
+    try:
+        with typer.progressbar(length=len(stages), label=f"analyze {input.name}", file=sys.stderr,
+                               show_eta=True, show_pos=True, item_show_func=lambda stage: stage) as bar:
+            bar.current_item = stages[0]  # typer's bar takes the item shown as an attribute
+            bar.render_progress()
+
+            def next_stage() -> None:
+                bar.current_item = stages[min(bar.pos + 1, len(stages) - 1)]
+                bar.update(1)
+
+            cols = read_recording(input)
+            model = load_calibration(calibration)
+            hz = sample_rate(cols, rate)
+            dt = 1.0 / hz
+            next_stage()
+            x, label = analysed_signal(cols, column, model, dt, input, notes)
+            cal_hz = calibration_rate(model, packaged=calibration is None)
+            if cal_hz is not None and abs(hz - cal_hz) > 1e-6 * cal_hz:
+                notes.append(typer.style(
+                    f"warning: {input.name} is sampled at {hz:g} Hz, the calibration at {cal_hz:g} Hz: its "
                     f"thresholds belong to that rate; the DoF is not comparable (calibrate at {hz:g} Hz)",
-                    fg=typer.colors.YELLOW, err=True)
-    if x.size < frame:
-        raise typer.BadParameter(f"{input} has {x.size} samples, fewer than one frame ({frame})")
-    if not np.all(np.isfinite(x)):
-        raise typer.BadParameter(f"{input}: the analysed signal has non-finite values", param_hint="INPUT")
-    hop = frame - overlap
-    # The recording's own clock: times start where its time column starts (0 without one).
-    t0 = next((float(v[0]) for n, v in cols.items() if n.lower() in TIME_COLUMNS and v.size), 0.0)
-    t = t0 + np.arange(x.size) * dt
-    starts, vfd, lfd = fractal_trajectories(x, frame, hop, model.fd_max_lag)
-    flags, _ = stationarity_flags(x, frame, hop)
-    fr_t = t0 + (starts + frame - 1) * dt
-    outdir.mkdir(parents=True, exist_ok=True)
-    _write_csv(outdir / "fractal.csv", ["time", "vfd", "lfd", "stationary"],
-               [fr_t, vfd, lfd, np.asarray(flags, dtype=int)])
-    details = detail_coefficients(x, model.wavelet, model.level)
-    rows = [[], [], [], [], [], []]
-    for j, d in enumerate(details, start=1):
-        if d.size < 128:
-            continue
-        ms = moving_statistics(d, 128, 128)
-        for col, v in zip(rows, (np.full(ms.end.size, j),
-                                 t0 + coefficient_sample_index(ms.end, j, model.wavelet) * dt,
-                                 ms.mean, ms.var, ms.amax, ms.acf1)):
-            col.extend(np.asarray(v).tolist())
-    _write_csv(outdir / "wavelet_stats.csv", ["level", "time", "mean", "var", "amax", "acf1"], rows)
-    # The DoF uses the calibration's own frame settings: its thresholds belong to them.
-    tr = degree_of_fault_trajectory(x, dt, model, t0=t0)
-    detected = tr.ready & (tr.dof > model.detection_threshold)
-    _write_csv(outdir / "dof.csv",
-               ["time", "dof", "dof_sigma", "dof_l", "dof_4", *INDICATOR_NAMES, "ready", "detected"],
-               [tr.t, tr.dof, *tr.components.T, *tr.indicators.T, tr.ready.astype(int), detected.astype(int)])
-    if plots:
-        unit = SIGNAL_UNITS.get(model.signal, "?") if label.endswith("(conditioned)") else f"units of {label}"
-        _plots(outdir, t, x, label, unit, fr_t, vfd, lfd, details, dt, model.wavelet, tr, input.name)
+                    fg=typer.colors.YELLOW))
+            if x.size < frame:
+                raise typer.BadParameter(f"{input} has {x.size} samples, fewer than one frame ({frame})")
+            if not np.all(np.isfinite(x)):
+                raise typer.BadParameter(f"{input}: the analysed signal has non-finite values", param_hint="INPUT")
+            hop = frame - overlap
+            # The recording's own clock: times start where its time column starts (0 without one).
+            t0 = next((float(v[0]) for n, v in cols.items() if n.lower() in TIME_COLUMNS and v.size), 0.0)
+            t = t0 + np.arange(x.size) * dt
+            next_stage()
+            starts, vfd, lfd = fractal_trajectories(x, frame, hop, model.fd_max_lag)
+            flags, _ = stationarity_flags(x, frame, hop)
+            fr_t = t0 + (starts + frame - 1) * dt
+            outdir.mkdir(parents=True, exist_ok=True)
+            _write_csv(outdir / "fractal.csv", ["time", "vfd", "lfd", "stationary"],
+                       [fr_t, vfd, lfd, np.asarray(flags, dtype=int)])
+            details = detail_coefficients(x, model.wavelet, model.level)
+            rows = [[], [], [], [], [], []]
+            for j, d in enumerate(details, start=1):
+                if d.size < 128:
+                    continue
+                ms = moving_statistics(d, 128, 128)
+                for col, v in zip(rows, (np.full(ms.end.size, j),
+                                         t0 + coefficient_sample_index(ms.end, j, model.wavelet) * dt,
+                                         ms.mean, ms.var, ms.amax, ms.acf1)):
+                    col.extend(np.asarray(v).tolist())
+            _write_csv(outdir / "wavelet_stats.csv", ["level", "time", "mean", "var", "amax", "acf1"], rows)
+            # The DoF uses the calibration's own frame settings: its thresholds belong to them.
+            tr = degree_of_fault_trajectory(x, dt, model, t0=t0)
+            detected = tr.ready & (tr.dof > model.detection_threshold)
+            _write_csv(outdir / "dof.csv",
+                       ["time", "dof", "dof_sigma", "dof_l", "dof_4", *INDICATOR_NAMES, "ready", "detected"],
+                       [tr.t, tr.dof, *tr.components.T, *tr.indicators.T, tr.ready.astype(int),
+                        detected.astype(int)])
+            if plots:
+                next_stage()
+                unit = (SIGNAL_UNITS.get(model.signal, "?") if label.endswith("(conditioned)")
+                        else f"units of {label}")
+                _plots(outdir, t, x, label, unit, fr_t, vfd, lfd, details, dt, model.wavelet, tr, input.name)
+            bar.current_item = None  # done: no stage under way
+            bar.update(1)
+    finally:
+        for note in notes:
+            typer.echo(note, err=True)
     typer.echo(f"{label}: {x.size} samples at {hz:g} Hz, {starts.size} frames, "
                f"{int(detected.sum())} of {int(tr.ready.sum())} ready points detected -> {outdir}")

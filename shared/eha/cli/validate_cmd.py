@@ -23,8 +23,18 @@ def detection(
                                            "(0: off)"),
 ) -> None:
     """Leak and bulk-modulus detection on sampled truth-model rigs: false alarms, detection, decidability."""
+    import sys
+
     from eha.detection.battery import report, run_battery
 
-    res, notes = run_battery(plants, hours, jobs, fractal_every,
-                             progress=lambda k, n: typer.echo(f"rig {k}/{n}", err=True))
+    # Progress on stderr in simulated seconds (after each commissioning and case): the full battery's
+    # rigs are minutes each, so a bar per rig would stand still; stdout keeps only the report.
+    label = f"battery on {plants} truth rig{'s' if plants > 1 else ''}, simulated s"
+    with typer.progressbar(length=1, label=label, file=sys.stderr, show_eta=True, show_pos=True) as bar:
+
+        def step(done: float, total: float) -> None:
+            bar.length = round(total)
+            bar.update(round(done) - bar.pos)
+
+        res, notes = run_battery(plants, hours, jobs, fractal_every, progress=step)
     typer.echo(report(res, notes, plants, hours))

@@ -223,7 +223,10 @@ COMMISSION_SEED0 = 30_000
 COMMISSION_CLASSES = ("four-pulse", "dig-and-dump", "joystick")
 
 
-def commission_rig(plant: int, seconds: float = 80.0, base: FlowBalanceModel | None = None):
+COMMISSION_S = 80.0  # simulated seconds of each commissioning run
+
+
+def commission_rig(plant: int, seconds: float = COMMISSION_S, base: FlowBalanceModel | None = None):
     """Self-calibrate the flow balance on rig ``plant`` from healthy commissioning runs.
 
     Returns ``(model or None, note)``: None with the reason when commissioning refuses.
@@ -371,9 +374,29 @@ def tables(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _rig_job(args):
+#: Where a pool worker reports its simulated seconds (set by :func:`_init_worker`; None in the parent).
+_progress_queue = None
+
+
+def _init_worker(queue):
+    global _progress_queue
+    _progress_queue = queue
+
+
+def _rig_seconds(cases) -> float:
+    """Simulated seconds of one rig's job: its commissioning runs and its cases."""
+    return len(COMMISSION_CLASSES) * COMMISSION_S + sum(c.duration for c in cases)
+
+
+def _rig_job(args, on_seconds=None):
+    """Commission one rig and run its cases; ``on_seconds(s)`` after each simulated piece of ``s`` seconds
+    (in a pool worker: onto the parent's queue)."""
     plant, cases, fractal_every = args
+    if on_seconds is None and _progress_queue is not None:
+        on_seconds = _progress_queue.put
     commissioned, note = commission_rig(plant)
+    if on_seconds:
+        on_seconds(len(COMMISSION_CLASSES) * COMMISSION_S)
     fractal = _fractal_model() if fractal_every else None
     models = {"packaged": default_model(), "commissioned": commissioned}
     out = {"packaged": [], "commissioned": []}
@@ -382,6 +405,8 @@ def _rig_job(args):
         res = run_case(c, fractal_model=fractal if use else None, models=models)
         for name, r in res.items():
             out[name].append(r)
+        if on_seconds:
+            on_seconds(c.duration)
     return plant, note, commissioned is not None, out
 
 
@@ -396,33 +421,58 @@ def run_battery(plants: int = 50, hours: float = 10.0, jobs: int = 1, fractal_ev
 
     ``fractal_every``: the fractal DoF runs on every fault case and on the healthy cases of
     every n-th rig (0: never; it costs about as much as the simulation).
+    ``progress(done, total)``: simulated seconds done and in total, at the start and after each
+    commissioning and each case (a rig's job is minutes of simulation in the full battery).
     """
     cases = battery_cases(plants, hours)
     by_rig: dict[int, list] = {}
     for c in cases:
         by_rig.setdefault(c.plant, []).append(c)
     jobs_args = [(i, by_rig[i], fractal_every) for i in sorted(by_rig)]
+    total = sum(_rig_seconds(by_rig[i]) for i in by_rig)
+    done = 0.0
+
+    def advance(seconds: float) -> None:
+        nonlocal done
+        done += seconds
+        if progress:
+            progress(done, total)
+
+    advance(0.0)  # the total, before the first rig's minutes of work
     results = {"packaged": [], "commissioned": []}
     notes = {}
+
+    def collect(plant, note, ok, out) -> None:
+        notes[plant] = (ok, note)
+        for name, rs in out.items():
+            results[name] += rs
+
     if jobs > 1:
         import multiprocessing as mp
+        import queue
 
-        with mp.get_context("spawn").Pool(jobs) as pool:
+        ctx = mp.get_context("spawn")
+        reports = ctx.Queue()  # at most one item per commissioning and case: bounded by the battery
+        with ctx.Pool(jobs, initializer=_init_worker, initargs=(reports,)) as pool:
             it = pool.imap_unordered(_rig_job, jobs_args)
-            for k, (plant, note, ok, out) in enumerate(it):
-                notes[plant] = (ok, note)
-                for name, rs in out.items():
-                    results[name] += rs
-                if progress:
-                    progress(k + 1, len(jobs_args))
+            pending = len(jobs_args)
+            while pending:
+                try:
+                    collect(*it.next(timeout=0.5))  # wakes up to move the bar while the rigs run
+                    pending -= 1
+                except mp.TimeoutError:
+                    pass
+                while True:
+                    try:
+                        advance(reports.get_nowait())
+                    except queue.Empty:
+                        break
+        if done < total:  # reports still in the queue's pipe when the last rig returned
+            advance(total - done)
+        reports.close()
     else:
-        for k, a in enumerate(jobs_args):
-            plant, note, ok, out = _rig_job(a)
-            notes[plant] = (ok, note)
-            for name, rs in out.items():
-                results[name] += rs
-            if progress:
-                progress(k + 1, len(jobs_args))
+        for a in jobs_args:
+            collect(*_rig_job(a, on_seconds=advance))
     return results, notes
 
 
