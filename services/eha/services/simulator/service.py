@@ -17,8 +17,8 @@ realtime
     the simulator is the clock: one step per period against absolute wall-clock
     deadlines; a command that arrives after its deadline is counted as late and
     the previous command is held (as on the rig). A period the simulator itself
-    overran (it reached the deadline already late) is counted as
-    ``behind_real_time``, and a command that missed such a deadline as
+    overran (it reached the deadline already late) during a run is counted as
+    ``behind_real_time`` (a share of ``armed_steps``), and a command that missed such a deadline as
     ``late_commands_simulator_behind``, not as the controller's ``late_commands``;
     in such a period the simulator waits up to one period of wall time for the
     command before stepping, so that its own lateness does not starve the
@@ -289,7 +289,10 @@ class SimulatorService(Service):
                 behind = timing in ("realtime", "paced") and delay <= 0
                 self._behind[k % self._behind.size] = behind
                 if behind:
-                    self.count("behind_real_time")
+                    with self._lock:
+                        in_run = self.guard.armed and not self.guard.tripped and k > self._arm_seq
+                    if in_run:  # a share of the run's periods (armed_steps), as eha up reports it
+                        self.count("behind_real_time")
                 if delay > 0:
                     time.sleep(delay)
                 elif behind and timing == "realtime":
