@@ -68,10 +68,22 @@ def assert_safe_within_limit(commands, states) -> float:
     return delay
 
 
-def start_run_and_wait_moving(rig, states) -> None:
-    ack = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump"}, timeout=10.0)
-    assert ack.ok, ack.message
-    states.wait_for(lambda xs: any(s.armed and abs(s.u) > 0.05 for s in xs), 30.0)
+def start_run_and_wait_moving(rig, states, attempts: int = 3) -> None:
+    """Start dig-and-dump and wait until the motor moves.
+
+    At 1 kHz in real time a loaded machine can trip the guard before the loop moves; such a
+    run says nothing about what these tests check (the trip *after* the command path is cut),
+    so it is started again, up to ``attempts`` runs.
+    """
+    for _ in range(attempts):
+        mark = len(states.snapshot())
+        ack = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump"}, timeout=10.0)
+        assert ack.ok, ack.message
+        seen = states.wait_for(lambda xs: any((s.armed and abs(s.u) > 0.05) or s.tripped for s in xs[mark:]), 30.0)
+        if any(s.armed and abs(s.u) > 0.05 for s in seen[mark:]):
+            return
+        states.wait_for(lambda xs: not xs[-1].armed, 10.0)  # the controller ends the tripped run
+    raise AssertionError(f"the guard tripped before the motor moved in {attempts} runs")
 
 
 def test_separate_controller_killed_safe_state_within_60_ms(rig):
@@ -87,7 +99,10 @@ def test_separate_controller_killed_safe_state_within_60_ms(rig):
         commands.close()
         states.close()
         rig.stop("simulator")
-        rig.procs.pop("controller", None)
+        controller = rig.procs.pop("controller")
+        if controller.poll() is None:  # the test failed before it killed the controller
+            controller.kill()
+            controller.wait(5)
 
 
 def test_composed_controller_hangs_safe_state_within_60_ms_and_all_messages_on_the_bus(rig):
