@@ -28,7 +28,7 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def loop(rig):
-    rig.start_together(("simulator", "timing=lockstep", "seed=3"), ("controller",))
+    rig.start_together(("simulator", "timing=lockstep", "seed=3", "lockstep_timeout_s=3"), ("controller",))
     return rig
 
 

@@ -20,7 +20,7 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def bench(rig):
-    rig.start_together(("simulator", "timing=lockstep", "seed=5"), ("denoiser",), ("controller",), ("recorder",))
+    rig.start_together(("simulator", "timing=lockstep", "seed=5", "lockstep_timeout_s=10"), ("denoiser",), ("controller",), ("recorder",))
     return rig
 
 

@@ -28,7 +28,7 @@ OUT_AND_BACK = ("time,velocity\n0,0\n0.5,0\n0.501,0.05\n1.5,0.05\n1.501,0\n2,0\n
 
 @pytest.fixture(scope="module")
 def loop(rig, tmp_path_factory):
-    rig.start("simulator", "timing=lockstep", "seed=3")
+    rig.start("simulator", "timing=lockstep", "seed=3", "lockstep_timeout_s=10")
     rig.start("controller")
     path = tmp_path_factory.mktemp("profile") / "out-and-back.csv"
     path.write_text(OUT_AND_BACK)
