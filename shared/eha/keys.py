@@ -36,8 +36,10 @@ DEFAULT_HUB = "tcp/127.0.0.1:7447"
 #: queue (Zenoh congestion control BLOCK) instead of dropping the sample. ``sensor/raw``: a gap
 #: restarts the denoiser's and the fault detector's windows. ``fault/dof``: every status is a
 #: decision; a detector that catches up on a backlog (or is fed a replay) publishes a burst of
-#: them, and with DROP a busy machine lost some of the burst. Key suffixes below ``eha/<rig>/``.
-LOSSLESS_STREAMS = ("sensor/raw", "fault/dof")
+#: them, and with DROP a busy machine lost some of the burst. ``sensor/denoised``: the same windows
+#: downstream of the denoiser (a loaded machine lost 36 of 632 rows on the way to one subscriber).
+#: Key suffixes below ``eha/<rig>/``.
+LOSSLESS_STREAMS = ("sensor/raw", "sensor/denoised", "fault/dof")
 
 #: The services that may run; their names appear in liveliness and status keys.
 SERVICES = ("simulator", "io-bridge", "controller", "denoiser", "fault-detector", "tuner", "recorder", "foxglove",

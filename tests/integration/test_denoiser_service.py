@@ -79,8 +79,8 @@ def counters(rig) -> dict[str, int]:
 def receive(rig, payloads, n_expected: int, settle: float = 0.3) -> list[DenoisedSample]:
     """Publish, wait until the service has published ``n_expected`` rows (its own count), collect.
 
-    The count is exact; delivery to this session may still lose a few rows on a loaded machine
-    (the service publishes with Zenoh's default congestion control, DROP).
+    The count is exact; the service publishes with congestion control BLOCK
+    (``eha.keys.LOSSLESS_STREAMS``), so this session receives every row.
     """
     out = rig.collect(rig.keys.sensor_denoised, DenoisedSample)
     try:
@@ -100,7 +100,7 @@ def receive(rig, payloads, n_expected: int, settle: float = 0.3) -> list[Denoise
 def assert_rows(got: list[DenoisedSample], want: dict, source: str, delay: int) -> None:
     seqs = [m.seq for m in got]
     assert seqs == sorted(set(seqs)) and set(seqs) <= set(want), "wrong set or order of sequence numbers"
-    assert len(got) >= 0.95 * len(want), f"only {len(got)} of {len(want)} rows arrived"
+    assert len(got) == len(want), f"only {len(got)} of {len(want)} rows arrived"
     for m in got:
         t, p_a, p_b, x, v, a, j = want[m.seq]
         assert m.source == source and m.delay == delay
