@@ -12,7 +12,9 @@ waits until both report (status counters ``received:<key>``) that they
 received all of it, so nothing is lost and neither recorder is starved.
 
 Prints per format: messages recorded and gaps against ``seq`` per stream
-(expected: zero), file size (bytes per message), and the recorder process's
+(expected: zero), the MCAP file's summary as the ``mcap`` package's reader
+sees it (channels, indexed chunks, each schema checked against its model),
+file size (bytes per message), and the recorder process's
 CPU time per message (user + system, from ``wait4`` after it closed its
 file, minus what it had used once it was up: start-up is not recording), with the MCAP/CSV ratio (the machine may be shared: the ratio is
 the honest figure, both recorders run side by side under the same load).
@@ -43,6 +45,32 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def mcap_schema_check(path: Path) -> str:
+    """Open ``path`` with the ``mcap`` package's reader; every channel's schema must be its model's JSON Schema."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from eha.messages import STREAMS
+    from eha.recording_mcap import json_schema
+
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    if summary is None:
+        return "no summary (not indexed)"
+    wrong = []
+    for channel in summary.channels.values():
+        model = STREAMS[channel.metadata["stream"]]
+        schema = summary.schemas[channel.schema_id]
+        if (channel.message_encoding, schema.encoding, schema.name) != ("json", "jsonschema", model.SCHEMA) \
+                or json.loads(schema.data) != json_schema(model):
+            wrong.append(channel.topic)
+    counts = summary.statistics.channel_message_counts if summary.statistics else {}
+    return (f"{len(summary.channels)} channels, {len(summary.chunk_indexes)} indexed chunks, "
+            f"{sum(counts.values())} messages in its statistics, "
+            + (f"schemas differ from the models': {wrong}" if wrong else "every schema is its model's JSON Schema"))
 
 
 def templates(sim, n: int):
@@ -208,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {fmt:5s} {total:9d} messages, gaps against seq {sum(gaps.values())} {gaps or ''}, "
                   f"dropped {manifest.dropped}, {size / 1e6:8.1f} MB ({size / total:6.1f} B/message), "
                   f"recorder CPU {cpu[fmt]:7.1f} s ({cpu[fmt] / total * 1e6:5.1f} us/message)")
+        print(f"  mcap reader (make_reader, the file's summary): {mcap_schema_check(root / 'rec.mcap')}")
         print(f"  MCAP / CSV: size {((root / 'rec.mcap').stat().st_size / sum(f.stat().st_size for f in (root / 'rec').iterdir())):.3f}, "
               f"recorder CPU {cpu['mcap'] / cpu['csv']:.3f}")
         if args.keep is not None:
