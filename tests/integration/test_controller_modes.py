@@ -49,8 +49,17 @@ def cmd(rig, verb, **args):
     return ack
 
 
-def home(rig):
-    assert request(rig.session, rig.keys.command("sim", "reset"), timeout=5.0).ok
+def home(rig, status):
+    """Reset the plant; return once the controller has accepted a sample of the reset rod.
+
+    The rod jumps home at once: the controller rejects the first samples after the jump as a
+    position step until enough consistent ones rebase it (eha.sanity.Plausibility), and a rejected
+    sample is not answered at the start of a run, which in lock-step trips the guard after
+    lockstep_timeout_s. A control status is published only for an accepted sample.
+    """
+    ack = request(rig.session, rig.keys.command("sim", "reset"), timeout=5.0)
+    assert ack.ok
+    status.wait_for(lambda xs: xs and xs[-1].t > ack.state["t"], 30.0)
 
 
 def n_in_mode(mode, n):
@@ -60,7 +69,7 @@ def n_in_mode(mode, n):
 def test_input_and_reference_profiles(loop):
     status = loop.collect(loop.keys.control_status, ControlStatus)
     try:
-        home(loop)
+        home(loop, status)
         cmd(loop, "run", profile="step-input-1v", mode="input")
         items = status.wait_for(lambda xs: any(x.done for x in xs), 120.0)
         run = [x for x in items if x.mode == "input"]
@@ -69,7 +78,7 @@ def test_input_and_reference_profiles(loop):
         assert 2900 <= np.count_nonzero(u == 1.0) <= 3001  # 1 V for 3 s at 1 kHz
         assert max(x.velocity for x in run) > 0.005  # open loop: the arm moves
         n0 = len(items)
-        home(loop)  # the 4 s step moves 0.2 m of the 0.25 m half stroke
+        home(loop, status)  # the 4 s step moves 0.2 m of the 0.25 m half stroke
         cmd(loop, "run", profile="step-0.05", mode="reference")
         items = status.wait_for(lambda xs: any(x.done for x in xs[n0:]), 120.0)[n0:]
         ref_run = [x for x in items if x.mode == "reference"]
@@ -83,13 +92,12 @@ def test_input_and_reference_profiles(loop):
         status.close()
 
 
-@pytest.mark.unstable  # failed in the third of three CI-equivalent runs, passed in the other two; cause not yet read
 def test_joystick_modes_mode_switches_are_bumpless_and_idle_disarms(loop):
     status = loop.collect(loop.keys.control_status, ControlStatus)
     states = loop.collect(loop.keys.actuator_state, ActuatorState)
     stick = Joystick(loop)
     try:
-        home(loop)
+        home(loop, status)
         stick.value = 0.15
         cmd(loop, "mode", mode="joystick-input")
         items = status.wait_for(n_in_mode("joystick-input", 800), 120.0)
@@ -162,7 +170,7 @@ def test_fault_status_latches_the_arbiter_and_maintenance_clears_it(loop):
     # A fault status counts only while its detector is alive (liveliness).
     token = loop.session.liveliness().declare_token(loop.keys.alive("test-detector"))
     try:
-        home(loop)
+        home(loop, status)
         cmd(loop, "gains", set="controller", kind="ftc")
         cmd(loop, "mode", mode="joystick-reference")
         status.wait_for(n_in_mode("joystick-reference", 200), 60.0)
@@ -212,7 +220,7 @@ def test_cli_operates_the_controller_and_the_scripted_joystick_drives_it(loop, t
     trace = tmp_path / "stick.csv"
     trace.write_text("time,value\n0,0\n0.2,0.25\n0.6,0.25\n")
     try:
-        home(loop)
+        home(loop, status)
         res = runner.invoke(app, loop.cli_args() + ["gains", "--set", "healthy", "--kp", "5.0"])
         assert res.exit_code == 0 and "healthy updated" in res.output, res.output
         res = runner.invoke(app, loop.cli_args() + ["mode", "joystick-input"])

@@ -192,7 +192,8 @@ class SimulatorService(Service):
             self.plant.reset()
             self.guard.disarm("reset")
             self._guard_changed()
-            return self.ack(True, "plant reset, guard disarmed", **self._fault_state())
+            return self.ack(True, f"plant reset at t={self._t:.3f} s, guard disarmed", t=self._t, seq=self._seq,
+                            **self._fault_state())
 
     def _guard_changed(self) -> None:
         """Wake a lock-step wait: an arm or disarm ends the wait for the old run's command."""
