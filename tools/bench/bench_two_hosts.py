@@ -63,6 +63,17 @@ def build(tag: str, net: int) -> tuple[str, str, str, str]:
     return ws, pi, f"10.214.{net}.1", f"10.214.{net}.2"
 
 
+def wait_listening(ns: str, addr: str, port: int, proc: subprocess.Popen, timeout: float = 120.0) -> None:
+    """Wait until ``addr:port`` accepts a TCP connection from namespace ``ns`` (the hub is up)."""
+    probe = f"import socket; socket.create_connection(({addr!r}, {port}), 1).close()"
+    deadline = time.monotonic() + timeout
+    while subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-c", probe], capture_output=True,
+                         timeout=30).returncode != 0:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"the hub did not listen on {addr}:{port} within {timeout:g} s")
+        time.sleep(0.2)
+
+
 def drive(args: argparse.Namespace) -> int:
     """Inside the workstation namespace: wait for the services, run the profile, print the simulator's counters."""
     import zenoh
@@ -175,6 +186,8 @@ def main() -> int:
                         drive_cmd += ["--secure-dir", str(keydir)]
                     try:
                         spawn("hub", ws, hub_cmd + ["hub"])
+                        # A secure service that finds no hub refuses to start (5 s): wait until it listens.
+                        wait_listening(pi, ws_addr, PORT, procs["hub"])
                         spawn("controller", ws, service("controller", "workstation"))
                         spawn("simulator", pi, service("simulator", "pi", "--set", "timing=realtime",
                                                        "--set", f"rate_hz={rate}"))
