@@ -78,6 +78,8 @@ def test_metrics_have_the_documented_definitions(rec):
     assert m["run_samples"] == 3000 and m["late_commands"] == 3
     assert m["trips"] == [(3.9, "late")] and m["load_mass_kg"] == 163.0
     assert m["max_true_leak_lpm"] == pytest.approx(7.0)
+    # The estimate's unit: the flow the simulator's coefficient passes at 3 MPa.
+    assert m["true_leak_at_dp_ref_lpm"] == pytest.approx(1e-9 * math.sqrt(3e6) * 6e4)
     assert m["profile"] == "p" and m["modes"] == "ftc"
     # A given onset overrides the truth.
     assert run_metrics(load_any(rec), fault_at=2.2)["detection_delay_s"] == pytest.approx(0.3)

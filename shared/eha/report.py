@@ -47,6 +47,9 @@ from numpy.typing import NDArray
 from . import __version__
 from .recording import Manifest
 
+#: Pressure drop at which the flow balance states a leak (its ``dp_ref``) [Pa]: the estimate's unit.
+LEAK_DP_REF_PA = 3e6
+
 __all__ = ["report_figure", "run_metrics", "write_report"]
 
 
@@ -108,7 +111,10 @@ def run_metrics(data: Mapping[str, NDArray], fault_at: float | None = None) -> d
     truth = _rows(data, "sim_truth")
     if truth is not None:
         out["load_mass_kg"] = float(np.median(truth["load_mass"]))
-        out["max_true_leak_lpm"] = float(np.max(truth["leakage_flow"]) * 6e4)
+        # The plant's leak flow is signed (a -> b); the detector states a leak as the flow it would
+        # pass at dp_ref, which the simulator's coefficient gives directly (Q = K_l ssqrt(p_a - p_b)).
+        out["max_true_leak_lpm"] = float(np.max(np.abs(truth["leakage_flow"])) * 6e4)
+        out["true_leak_at_dp_ref_lpm"] = float(np.max(truth["leakage_coeff"]) * math.sqrt(LEAK_DP_REF_PA) * 6e4)
     return out
 
 
@@ -202,8 +208,10 @@ def report_figure(data: Mapping[str, NDArray], metrics: Mapping[str, Any], thres
                 label="leak estimate")
     truth = _rows(data, "sim_truth")
     if truth is not None:
-        t, q = _decimate(truth["t"], truth["leakage_flow"])
-        ax.plot(t, q * 6e4, color="tab:red", lw=0.8, alpha=0.6, label="true leak flow (simulator)")
+        t, q, k_l = _decimate(truth["t"], truth["leakage_flow"], truth["leakage_coeff"])
+        ax.plot(t, k_l * math.sqrt(LEAK_DP_REF_PA) * 6e4, color="tab:red", lw=1.0,
+                label=f"true leak at {LEAK_DP_REF_PA / 1e6:g} MPa (simulator)")
+        ax.plot(t, np.abs(q) * 6e4, color="tab:pink", lw=0.6, alpha=0.7, label="true leak flow |Q| now (simulator)")
     if threshold_lpm is not None:
         ax.axhline(threshold_lpm, color="black", lw=0.8, ls="--", label=f"threshold {threshold_lpm:g} L/min")
     ax.set_ylabel("leak [L/min]")
@@ -231,7 +239,8 @@ def _fmt(value: Any) -> str:
 
 _LABELS = {
     "profile": "profile", "modes": "controller modes", "run_s": "run [s]", "load_mass_kg": "load mass [kg]",
-    "fault_onset_s": "fault onset [s]", "max_true_leak_lpm": "true leak, max [L/min]",
+    "fault_onset_s": "fault onset [s]", "max_true_leak_lpm": "true leak flow, max |Q| [L/min]",
+    "true_leak_at_dp_ref_lpm": f"true leak at {LEAK_DP_REF_PA / 1e6:g} MPa, max [L/min]",
     "rmse_m_s": "RMSE, whole run [m/s]", "rmse_before_fault_m_s": "RMSE before the fault [m/s]",
     "rmse_after_fault_m_s": "RMSE after the fault [m/s]", "max_abs_u_V": "max |u| [V]",
     "first_detection_t_s": "first detection [s]", "detection_delay_s": "detection delay [s]",
