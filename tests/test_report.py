@@ -80,6 +80,8 @@ def test_metrics_have_the_documented_definitions(rec):
     assert m["max_true_leak_lpm"] == pytest.approx(7.0)
     # The estimate's unit: the flow the simulator's coefficient passes at 3 MPa.
     assert m["true_leak_at_dp_ref_lpm"] == pytest.approx(1e-9 * math.sqrt(3e6) * 6e4)
+    # ... at the pressure drop of the calibration given.
+    assert run_metrics(load_any(rec), dp_ref_pa=1e6)["true_leak_at_dp_ref_lpm"] == pytest.approx(1e-9 * 1e3 * 6e4)
     assert m["profile"] == "p" and m["modes"] == "ftc"
     # A given onset overrides the truth.
     assert run_metrics(load_any(rec), fault_at=2.2)["detection_delay_s"] == pytest.approx(0.3)

@@ -47,9 +47,6 @@ from numpy.typing import NDArray
 from . import __version__
 from .recording import Manifest
 
-#: Pressure drop at which the flow balance states a leak (its ``dp_ref``) [Pa]: the estimate's unit.
-LEAK_DP_REF_PA = 3e6
-
 __all__ = ["report_figure", "run_metrics", "write_report"]
 
 
@@ -71,9 +68,18 @@ def _rmse(err: NDArray) -> float:
     return float(np.sqrt(np.mean(err ** 2))) if err.size else math.nan
 
 
-def run_metrics(data: Mapping[str, NDArray], fault_at: float | None = None) -> dict[str, Any]:
-    """The report's table: see the module docstring for each definition. NaN where not computable."""
-    out: dict[str, Any] = {}
+def run_metrics(data: Mapping[str, NDArray], fault_at: float | None = None,
+                dp_ref_pa: float | None = None) -> dict[str, Any]:
+    """The report's table: see the module docstring for each definition. NaN where not computable.
+
+    ``dp_ref_pa`` is the pressure drop at which the flow balance states a leak (its calibration's
+    ``settings.dp_ref``; default: the packaged settings'), the unit of the true leak beside it.
+    """
+    if dp_ref_pa is None:
+        from .detection.flow_balance import FlowBalanceSettings
+
+        dp_ref_pa = FlowBalanceSettings().dp_ref
+    out: dict[str, Any] = {"leak_dp_ref_pa": dp_ref_pa}
     onset = fault_at if fault_at is not None else fault_onset(data)
     out["fault_onset_s"] = math.nan if onset is None else onset
     status = _rows(data, "control_status")
@@ -114,7 +120,7 @@ def run_metrics(data: Mapping[str, NDArray], fault_at: float | None = None) -> d
         # The plant's leak flow is signed (a -> b); the detector states a leak as the flow it would
         # pass at dp_ref, which the simulator's coefficient gives directly (Q = K_l ssqrt(p_a - p_b)).
         out["max_true_leak_lpm"] = float(np.max(np.abs(truth["leakage_flow"])) * 6e4)
-        out["true_leak_at_dp_ref_lpm"] = float(np.max(truth["leakage_coeff"]) * math.sqrt(LEAK_DP_REF_PA) * 6e4)
+        out["true_leak_at_dp_ref_lpm"] = float(np.max(truth["leakage_coeff"]) * math.sqrt(dp_ref_pa) * 6e4)
     return out
 
 
@@ -209,8 +215,9 @@ def report_figure(data: Mapping[str, NDArray], metrics: Mapping[str, Any], thres
     truth = _rows(data, "sim_truth")
     if truth is not None:
         t, q, k_l = _decimate(truth["t"], truth["leakage_flow"], truth["leakage_coeff"])
-        ax.plot(t, k_l * math.sqrt(LEAK_DP_REF_PA) * 6e4, color="tab:red", lw=1.0,
-                label=f"true leak at {LEAK_DP_REF_PA / 1e6:g} MPa (simulator)")
+        dp_ref = metrics["leak_dp_ref_pa"]
+        ax.plot(t, k_l * math.sqrt(dp_ref) * 6e4, color="tab:red", lw=1.0,
+                label=f"true leak at {dp_ref / 1e6:g} MPa (simulator)")
         ax.plot(t, np.abs(q) * 6e4, color="tab:pink", lw=0.6, alpha=0.7, label="true leak flow |Q| now (simulator)")
     if threshold_lpm is not None:
         ax.axhline(threshold_lpm, color="black", lw=0.8, ls="--", label=f"threshold {threshold_lpm:g} L/min")
@@ -240,7 +247,7 @@ def _fmt(value: Any) -> str:
 _LABELS = {
     "profile": "profile", "modes": "controller modes", "run_s": "run [s]", "load_mass_kg": "load mass [kg]",
     "fault_onset_s": "fault onset [s]", "max_true_leak_lpm": "true leak flow, max |Q| [L/min]",
-    "true_leak_at_dp_ref_lpm": f"true leak at {LEAK_DP_REF_PA / 1e6:g} MPa, max [L/min]",
+    "true_leak_at_dp_ref_lpm": "true leak at {dp_ref_mpa:g} MPa, max [L/min]",
     "rmse_m_s": "RMSE, whole run [m/s]", "rmse_before_fault_m_s": "RMSE before the fault [m/s]",
     "rmse_after_fault_m_s": "RMSE after the fault [m/s]", "max_abs_u_V": "max |u| [V]",
     "first_detection_t_s": "first detection [s]", "detection_delay_s": "detection delay [s]",
@@ -254,7 +261,8 @@ _LABELS = {
 def table_rows(metrics: Mapping[str, Any], manifest: Manifest, threshold_lpm: float | None,
                source: str) -> list[tuple[str, str]]:
     """(label, value) rows: the metrics, then the run's settings and versions."""
-    rows = [(label, _fmt(metrics[key])) for key, label in _LABELS.items() if key in metrics]
+    rows = [(label.format(dp_ref_mpa=metrics["leak_dp_ref_pa"] / 1e6), _fmt(metrics[key]))
+            for key, label in _LABELS.items() if key in metrics]
     rows += [
         ("recording", source), ("rig", manifest.rig), ("recorded", f"{manifest.started} .. {manifest.ended or '?'}"),
         ("complete", "yes" if manifest.complete else "no (recorder did not close it)"),
@@ -267,10 +275,11 @@ def table_rows(metrics: Mapping[str, Any], manifest: Manifest, threshold_lpm: fl
 
 
 def write_report(output: os.PathLike | str, data: Mapping[str, NDArray], manifest: Manifest, source: str,
-                 threshold_lpm: float | None = None, fault_at: float | None = None) -> dict[str, Any]:
-    """Write the report (``.html`` or ``.pdf`` by suffix); return the metrics."""
+                 threshold_lpm: float | None = None, fault_at: float | None = None,
+                 dp_ref_pa: float | None = None) -> dict[str, Any]:
+    """Write the report (``.html`` or ``.pdf`` by suffix); return the metrics (see :func:`run_metrics`)."""
     out = Path(output)
-    metrics = run_metrics(data, fault_at)
+    metrics = run_metrics(data, fault_at, dp_ref_pa)
     fig = report_figure(data, metrics, threshold_lpm)
     rows = table_rows(metrics, manifest, threshold_lpm, source)
     title = f"eha-ftc run report: {Path(source).name} (rig {manifest.rig})"

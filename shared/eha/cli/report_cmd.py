@@ -36,6 +36,7 @@ def report(
         data = load_any(recording)
     except (OSError, ValueError) as exc:
         fail(f"cannot read {recording}: {exc}", code=2)
-    metrics = write_report(output, data, manifest, str(recording), model.threshold_lpm, fault_at)
+    metrics = write_report(output, data, manifest, str(recording), model.threshold_lpm, fault_at,
+                           model.settings.dp_ref)
     shown = ("rmse_before_fault_m_s", "rmse_after_fault_m_s", "detection_delay_s", "latch_t_s", "max_abs_u_V")
     typer.echo(", ".join(f"{k} {metrics[k]:.4g}" for k in shown if k in metrics) + f" -> {output}")
