@@ -274,11 +274,7 @@ class Service:
         other = None
         # Asked again until the window closes (see DOUBLE_START_CHECK_S).
         deadline = time.monotonic() + DOUBLE_START_CHECK_S
-        first = True
-        while other is None and (first or time.monotonic() < deadline):
-            if not first:
-                time.sleep(DOUBLE_START_RETRY_S)
-            first = False
+        while True:
             for reply in self.session.get(self.keys.status(self.instance), timeout=DOUBLE_START_QUERY_TIMEOUT_S):
                 if reply.ok is None:
                     continue
@@ -295,6 +291,9 @@ class Service:
                 if any(r.ok is not None
                        for r in self.session.liveliness().get(key, timeout=DOUBLE_START_QUERY_TIMEOUT_S)):
                     other = ""
+            if other is not None or time.monotonic() >= deadline:
+                break
+            time.sleep(DOUBLE_START_RETRY_S)
         if other is not None:
             raise AlreadyRunning(
                 f"{self.instance} is already running on rig {self.keys.rig!r}{other}; stop it first "

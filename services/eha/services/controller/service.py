@@ -509,8 +509,8 @@ class ControllerService(Service):
                             self.keys.service_of_alive_key(owner)
                         except ValueError as exc:
                             return self.ack(False, f"a trial's owner must be a liveliness key: {exc}")
-                    if trial and owner in self._gone_keys:
-                        return self.ack(False, f"the trial's owner {owner!r} is gone")
+                        if owner in self._gone_keys:
+                            return self.ack(False, f"the trial's owner {owner!r} is gone")
                     try:
                         params = (self._trial.begin(self._t_now, params, lease_s, owner) if trial
                                   else self._trial.set_good(params))
