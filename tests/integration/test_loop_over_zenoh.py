@@ -33,6 +33,12 @@ def loop(rig):
 
 
 def run_profile(rig, profile: str, timeout: float = 120.0) -> list[ControlStatus]:
+    """The engaged statuses of the run proper, from the armed sample to the one before ``done``.
+
+    The controller engages provisionally from the sample after ``control/cmd/run`` until the
+    actuator's arm acknowledgement arrives (a few samples in lock-step, more on a loaded
+    machine); the run's clock starts again at arming, so those samples precede the run.
+    """
     status = rig.collect(rig.keys.control_status, ControlStatus)
     try:
         ack = request(rig.session, rig.keys.command("control", "run"), {"profile": profile}, timeout=5.0)
@@ -40,7 +46,9 @@ def run_profile(rig, profile: str, timeout: float = 120.0) -> list[ControlStatus
         items = status.wait_for(lambda xs: any(x.done for x in xs), timeout)
     finally:
         status.close()
-    return [x for x in items if x.mode != "idle"]
+    done = next(x for x in items if x.done)
+    start = done.t - float(ack.state["duration_s"])
+    return [x for x in items if x.mode != "idle" and x.t > start + 1e-6]
 
 
 def test_loop_tracks_dig_and_dump_like_the_in_process_loop(loop):
@@ -54,8 +62,9 @@ def test_loop_tracks_dig_and_dump_like_the_in_process_loop(loop):
     inproc = run_closed_loop(resolve_profile("dig-and-dump"), PlantParams(), seed=3)
     rmse_inproc = float(np.sqrt(np.mean((inproc.reference - inproc.v_est) ** 2)))
     # Status is telemetry (Zenoh may drop it for a subscriber that falls behind under load);
-    # nearly every sample of the run must still be seen, and never more than the run has.
-    assert 0.99 * inproc.t.size <= len(trace) <= inproc.t.size + 2
+    # nearly every sample of the run must still be seen, and never more than the run has
+    # (its samples but the last, whose status is the idle ``done``).
+    assert 0.99 * inproc.t.size <= len(trace) <= inproc.t.size - 1
     # Same kernels, same plant; only the noise realisation differs.
     assert rmse_zenoh == pytest.approx(rmse_inproc, rel=0.05)
     assert np.max(np.abs(u)) <= 6.4
