@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from contextlib import contextmanager
 from typing import Any, Iterator
 
@@ -9,6 +10,8 @@ from .codec import decode_strict, encode
 from .keys import Keys
 from .messages import Ack, Request, ServiceStatus
 from .zenoh_config import ZenohSettings, to_zenoh_config
+
+log = logging.getLogger(__name__)
 
 
 #: How long a command-line client tries to reach the hub before it says so (Zenoh's own
@@ -50,19 +53,36 @@ def request(session: Any, key: str, args: dict[str, Any] | None = None, timeout:
 
 def alive_services(session: Any, keys: Keys, timeout: float = 1.0) -> list[str]:
     """Names of the services whose liveliness token is declared on this rig."""
-    names = []
-    for reply in session.liveliness().get(keys.alive_all, timeout=timeout):
-        if reply.ok is not None:
-            names.append(keys.service_of_alive_key(str(reply.ok.key_expr)))
-    return sorted(names)
+    return _alive_names(keys, session.liveliness().get(keys.alive_all, timeout=timeout))
 
 
 def service_status(session: Any, keys: Keys, timeout: float = 1.0) -> list[ServiceStatus]:
+    """The status replies of this rig's services, sorted by instance."""
+    return _statuses(session.get(keys.status_all, timeout=timeout))
+
+
+def rig_overview(session: Any, keys: Keys, timeout: float = 1.0) -> tuple[list[str], list[ServiceStatus]]:
+    """:func:`alive_services` and :func:`service_status` with both queries in flight at once.
+
+    Each query ends when every route has answered, so the two together take as long as the
+    slower, not the sum (``eha status`` is a round trip or two, not two timeouts).
+    """
+    alive = session.liveliness().get(keys.alive_all, timeout=timeout)
+    statuses = session.get(keys.status_all, timeout=timeout)
+    return _alive_names(keys, alive), _statuses(statuses)
+
+
+def _alive_names(keys: Keys, replies: Any) -> list[str]:
+    return sorted(keys.service_of_alive_key(str(r.ok.key_expr)) for r in replies if r.ok is not None)
+
+
+def _statuses(replies: Any) -> list[ServiceStatus]:
     out = []
-    for reply in session.get(keys.status_all, timeout=timeout):
-        if reply.ok is not None:
-            try:
-                out.append(decode_strict(ServiceStatus, reply.ok.payload.to_bytes()))
-            except ValueError:
-                continue
+    for reply in replies:
+        if reply.ok is None:
+            continue
+        try:
+            out.append(decode_strict(ServiceStatus, reply.ok.payload.to_bytes()))
+        except ValueError as exc:
+            log.warning("dropped a status reply from %s: %s", reply.ok.key_expr, exc)
     return sorted(out, key=lambda s: s.instance)

@@ -27,15 +27,15 @@ def send(ctx: typer.Context, domain: str, verb: str, args: dict[str, Any] | None
 
 def status(ctx: typer.Context, timeout: float = typer.Option(1.0, min=0.1, help="seconds to wait for replies")) -> None:
     """List the live services of the rig (liveliness tokens) with their counters."""
-    from eha.client import Unreachable, alive_services, open_client, service_status
+    from eha.client import Unreachable, open_client, rig_overview
 
     tgt = target(ctx)
     try:
         with open_client(tgt.zenoh()) as session:
-            alive = alive_services(session, tgt.keys, timeout)
-            statuses = {s.instance: s for s in service_status(session, tgt.keys, timeout)}
+            alive, replies = rig_overview(session, tgt.keys, timeout)
     except Unreachable as exc:
         fail(str(exc))
+    statuses = {s.instance: s for s in replies}
     if not alive:
         fail(f"no live services on rig {tgt.rig!r}")
     for name in alive:
