@@ -19,6 +19,7 @@ eha/<rig>/sim/truth                         simulator              PlantTruth
 eha/<rig>/<domain>/cmd/<verb>   (query)     the domain's service   Request -> Ack
 eha/<rig>/status/<service>      (query)     every service          ServiceStatus
 eha/<rig>/alive/<service>       (liveliness) every service         -
+eha/<rig>/claim/<service>/<stamp> (liveliness) every service       -
 ==========================================  =====================  ==============
 """
 
@@ -108,6 +109,15 @@ class Keys:
 
     def alive(self, service: str) -> str:
         return self._k("alive", validate_segment(service, "service"))
+
+    def claim(self, service: str, stamp: str = "*") -> str:
+        """A starting service's claim on its name; ``stamp`` orders rival claims (``*``: all of them)."""
+        return self._k("claim", validate_segment(service, "service"), stamp if stamp == "*" else
+                       validate_segment(stamp, "claim stamp"))
+
+    def stream(self, suffix: str) -> str:
+        """The key of a stream given by its suffix below ``eha/<rig>/`` (``"sensor/raw"``)."""
+        return self._k(*(validate_segment(part) for part in suffix.split("/")))
 
     @property
     def alive_all(self) -> str:

@@ -61,7 +61,8 @@ class Role:
     grants: tuple[tuple[str, tuple[str, ...]], ...]
 
 
-_EVERY_SERVICE = (("serve", ("status/*",)), ("announce", ("alive/*",)), ("query", ("status/hub",)))
+_EVERY_SERVICE = (("serve", ("status/*",)), ("announce", ("alive/*", "claim/*/*")), ("watch", ("claim/*/*",)),
+                  ("query", ("status/hub",)))
 _READ_ALL = (("subscribe", ("**",)), ("query", ("status/*",)), ("watch", ("alive/*",)))
 
 #: The roles of a deployment. Reading is granted widely (telemetry is not secret on a
@@ -90,7 +91,7 @@ ROLES: dict[str, Role] = {r.name: r for r in (
          (*_READ_ALL, ("serve", ("recorder/cmd/*",)), *_EVERY_SERVICE)),
     Role("operator", "the eha CLI of the person in charge of the rig and the operator dashboard: every command",
          (*_READ_ALL, ("query", ("*/cmd/*",)), ("publish", ("operator/joystick",)),
-          ("announce", ("alive/*",)), ("serve", ("status/*",)))),
+          ("announce", ("alive/*", "claim/*/*")), ("watch", ("claim/*/*",)), ("serve", ("status/*",)))),
     Role("observer", "external tools, `eha --user observer watch`: read streams and status, nothing else",
          _READ_ALL),
     Role("viewer", "a read-only service (the Foxglove bridge, the read-only dashboard): an observer that "

@@ -17,6 +17,8 @@ publications. :class:`Service` gives it
 from __future__ import annotations
 
 import logging
+import os
+import secrets
 import signal
 import threading
 import time
@@ -84,6 +86,7 @@ class Service:
         self._workers: list[threading.Thread] = []
         self._publishers: dict[str, Any] = {}
         self._started = time.monotonic()
+        self._claim_stamp: str | None = None  # set by start(): see refuse_double_start
         self.stop_event = threading.Event()
         # Set once the outputs are safe: from then on samples still in flight are not handled
         # and nothing is published (the session is about to close under them).
@@ -209,7 +212,7 @@ class Service:
         if pub is None:
             # express: send at once instead of waiting to batch (a loop wants latency, not throughput)
             options: dict[str, Any] = {"express": True}
-            if any(key == self.keys._k(*suffix.split("/")) for suffix in LOSSLESS_STREAMS):
+            if any(key == self.keys.stream(suffix) for suffix in LOSSLESS_STREAMS):
                 import zenoh
 
                 options["congestion_control"] = zenoh.CongestionControl.BLOCK
@@ -270,6 +273,12 @@ class Service:
         loop; the second one is refused, naming the first. A peer session
         learns the liveliness tokens of the others only some time after it
         opened, so the status query (routed at once) is asked as well.
+
+        Two instances starting at the same moment both find no status and no
+        ``alive`` token (neither is declared before set-up ends). Each has
+        declared a claim ``claim/<instance>/<stamp>`` first (:meth:`start`), so
+        each sees the other's claim: the later stamp gives way, the earlier
+        starts.
         """
         other = None
         # Asked again until the window closes (see DOUBLE_START_CHECK_S).
@@ -291,6 +300,12 @@ class Service:
                 if any(r.ok is not None
                        for r in self.session.liveliness().get(key, timeout=DOUBLE_START_QUERY_TIMEOUT_S)):
                     other = ""
+            if other is None and self._claim_stamp is not None:
+                claims = self.session.liveliness().get(self.keys.claim(self.instance),
+                                                       timeout=DOUBLE_START_QUERY_TIMEOUT_S)
+                stamps = [str(r.ok.key_expr).rsplit("/", 1)[1] for r in claims if r.ok is not None]
+                if any(stamp < self._claim_stamp for stamp in stamps):
+                    other = " (another instance is starting at the same moment and claimed the name first)"
             if other is not None or time.monotonic() >= deadline:
                 break
             time.sleep(DOUBLE_START_RETRY_S)
@@ -305,6 +320,10 @@ class Service:
         def on_status(query: Any) -> None:
             query.reply(self.keys.status(self.instance), encode(self.status()))
 
+        # Fixed-width hex of the start time first: rival claims order by when they were made.
+        self._claim_stamp = f"{time.time_ns():016x}{os.getpid():08x}{secrets.token_hex(4)}"
+        self._declared.append(self.session.liveliness().declare_token(
+            self.keys.claim(self.instance, self._claim_stamp)))
         self.refuse_double_start()
         self.setup()
         self._declared.append(self.session.declare_queryable(self.keys.status(self.instance), on_status))

@@ -53,6 +53,23 @@ def test_a_second_instance_on_the_same_rig_is_refused_naming_the_first(rig):
     assert rig.stop("simulator") == 0
 
 
+def test_of_two_instances_started_at_the_same_moment_exactly_one_runs(rig):
+    twins = {name: rig.start(name, "timing=realtime", "rate_hz=200", wait=False, service="simulator")
+             for name in ("simulator-a", "simulator-b")}
+    deadline = time.monotonic() + 120
+    while not any(p.poll() is not None for p in twins.values()):
+        assert time.monotonic() < deadline, "neither instance gave way"
+        time.sleep(0.05)
+    refused = next(name for name, p in twins.items() if p.poll() is not None)
+    runner = next(name for name in twins if name != refused)
+    assert twins[refused].wait() == ALREADY_RUNNING_EXIT
+    assert "simulator is already running" in (rig.log_dir / f"{refused}.log").read_text()
+    rig.wait_alive("simulator", twins[runner])  # alive only once its own check has passed
+    assert rig.alive() == ["simulator"]
+    assert rig.stop(runner) == 0
+    rig.procs.pop(refused)
+
+
 def _children(pid: int) -> list[int]:
     kids = []
     for stat in Path("/proc").glob("[0-9]*/stat"):
