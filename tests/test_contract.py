@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from eha.codec import Decoder, decode_strict, encode
-from eha.keys import Keys, validate_segment
+from eha.keys import LOSSLESS_STREAMS, STREAM_QOS, Keys, validate_segment
 from eha.messages import (
     SCHEMA_VERSION,
     STREAMS,
@@ -119,3 +119,29 @@ def test_keys_follow_the_documented_form():
             validate_segment(bad)
     with pytest.raises(ValueError):
         Keys("rig/with/slash")
+    assert k.claim("simulator", "0189abcd") == "eha/bench2/claim/simulator/0189abcd"
+    assert k.claim("simulator") == "eha/bench2/claim/simulator/*"
+    assert k.stream("sensor/raw") == k.sensor_raw
+    with pytest.raises(ValueError):
+        k.claim("simulator", "a/b")
+
+
+def test_every_stream_has_its_qos_and_the_loop_outranks_telemetry():
+    import zenoh
+
+    from eha.service import Service
+    from eha.settings import ServiceSettings
+
+    k = Keys("q")
+    assert {k.stream(suffix) for suffix in STREAM_QOS} == {getattr(k, name) for name in STREAMS}
+    service = Service(ServiceSettings(), session=None)
+    qos = {suffix: service._qos(service.keys.stream(suffix)) for suffix in STREAM_QOS}
+    for options in qos.values():
+        assert options["express"] is True
+    rank = {suffix: int(options["priority"]) for suffix, options in qos.items()}  # lower is more urgent
+    loop = max(rank["sensor/raw"], rank["actuator/command"])
+    assert loop == int(zenoh.Priority.REAL_TIME)
+    assert all(rank[s] > loop for s in STREAM_QOS if s not in ("sensor/raw", "actuator/command"))
+    blocking = {s for s, o in qos.items() if o["congestion_control"] == zenoh.CongestionControl.BLOCK}
+    assert blocking == set(LOSSLESS_STREAMS) == {"sensor/raw", "actuator/command", "sensor/denoised", "fault/dof"}
+    assert "priority" not in service._qos("eha/q/some/other")

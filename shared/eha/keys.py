@@ -33,14 +33,35 @@ _SEGMENT = re.compile(r"^[A-Za-z0-9_\-]+$")
 #: The hub endpoint of one machine (``eha up``); here, not in zenoh_config, so the CLI starts without pydantic.
 DEFAULT_HUB = "tcp/127.0.0.1:7447"
 
-#: Streams whose every sample the consumers need: their publishers wait on a full transmission
-#: queue (Zenoh congestion control BLOCK) instead of dropping the sample. ``sensor/raw``: a gap
-#: restarts the denoiser's and the fault detector's windows. ``fault/dof``: every status is a
-#: decision; a detector that catches up on a backlog (or is fed a replay) publishes a burst of
-#: them, and with DROP a busy machine lost some of the burst. ``sensor/denoised``: the same windows
-#: downstream of the denoiser (a loaded machine lost 36 of 632 rows on the way to one subscriber).
-#: Key suffixes below ``eha/<rig>/``.
-LOSSLESS_STREAMS = ("sensor/raw", "sensor/denoised", "fault/dof")
+#: Publisher QoS of each stream, by key suffix below ``eha/<rig>/``: (Zenoh priority, congestion
+#: control). Zenoh keeps one transmission queue per priority on every hop (publisher, hub,
+#: subscriber's link), so telemetry that fills its queue on a busy machine delays and drops
+#: only telemetry.
+#:
+#: * ``REAL_TIME``: the loop's own two messages. A sample or a command lost in lock-step timing
+#:   stalls the loop until the guard trips (twice in one loaded run of the two-host test,
+#:   "no command for sample 4418 within 30 s"), and in paced timing it is a late command.
+#: * ``BLOCK``: streams whose every sample the consumers need; their publishers wait on a full
+#:   queue instead of dropping. ``sensor/raw``: a gap restarts the denoiser's and the fault
+#:   detector's windows. ``fault/dof``: every status is a decision; a detector that catches up on
+#:   a backlog (or is fed a replay) publishes a burst of them, and with DROP a busy machine lost
+#:   some of the burst. ``sensor/denoised``: the same windows downstream of the denoiser (a loaded
+#:   machine lost 36 of 632 rows on the way to one subscriber). ``actuator/command``: in its own
+#:   queue only commands can fill it, and the actuator side's watchdog, not the transport, decides
+#:   what a late one means.
+#: * ``DROP``: telemetry, where the newest sample matters and an old one is worth nothing.
+STREAM_QOS = {
+    "sensor/raw": ("REAL_TIME", "BLOCK"),
+    "actuator/command": ("REAL_TIME", "BLOCK"),
+    "operator/joystick": ("INTERACTIVE_HIGH", "DROP"),
+    "sensor/denoised": ("DATA_HIGH", "BLOCK"),
+    "fault/dof": ("DATA_HIGH", "BLOCK"),
+    "actuator/state": ("DATA", "DROP"),
+    "control/status": ("DATA", "DROP"),
+    "sim/truth": ("DATA_LOW", "DROP"),
+}
+#: The streams published with congestion control BLOCK (see :data:`STREAM_QOS`).
+LOSSLESS_STREAMS = tuple(suffix for suffix, (_, congestion) in STREAM_QOS.items() if congestion == "BLOCK")
 
 #: The services that may run; their names appear in liveliness and status keys.
 SERVICES = ("simulator", "io-bridge", "controller", "denoiser", "fault-detector", "tuner", "recorder", "foxglove",

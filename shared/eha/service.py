@@ -31,7 +31,7 @@ from pydantic import ValidationError
 from . import __version__
 from .codec import Decoder, decode_strict, encode
 from .hops import HopTrace
-from .keys import LOSSLESS_STREAMS, Keys
+from .keys import STREAM_QOS, Keys
 from .messages import Ack, Message, Request, ServiceStatus
 from .sanity import REQUEST_PAYLOAD_LIMIT, SAMPLE_PAYLOAD_LIMIT
 from .settings import ServiceSettings
@@ -210,14 +210,20 @@ class Service:
             return
         pub = self._publishers.get(key)
         if pub is None:
-            # express: send at once instead of waiting to batch (a loop wants latency, not throughput)
-            options: dict[str, Any] = {"express": True}
-            if any(key == self.keys.stream(suffix) for suffix in LOSSLESS_STREAMS):
-                import zenoh
-
-                options["congestion_control"] = zenoh.CongestionControl.BLOCK
-            pub = self._publishers[key] = self.session.declare_publisher(key, **options)
+            pub = self._publishers[key] = self.session.declare_publisher(key, **self._qos(key))
         pub.put(encode(message))
+
+    def _qos(self, key: str) -> dict[str, Any]:
+        """Publisher options of ``key`` from :data:`eha.keys.STREAM_QOS` (Zenoh's defaults off the table)."""
+        import zenoh
+
+        # express: send at once instead of waiting to batch (a loop wants latency, not throughput)
+        options: dict[str, Any] = {"express": True}
+        for suffix, (priority, congestion) in STREAM_QOS.items():
+            if key == self.keys.stream(suffix):
+                options["priority"] = getattr(zenoh.Priority, priority)
+                options["congestion_control"] = getattr(zenoh.CongestionControl, congestion)
+        return options
 
     def command(self, domain: str, verb: str, handler: Callable[[Request], Ack]) -> None:
         """Answer ``eha/<rig>/<domain>/cmd/<verb>`` queries with the :class:`Ack` of ``handler``."""
