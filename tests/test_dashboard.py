@@ -71,6 +71,10 @@ def test_events_fault_latch_mode_trip_and_services():
     s.on_control(control(2, 5.0, latched=True, dof_set=0.8), wall=5.0)
     s.on_actuator(actuator(0, 5.0), wall=5.0)
     s.on_actuator(actuator(1, 5.1, armed=False, tripped=True, reason="command timeout"), wall=5.1)
+    s.on_actuator(actuator(2, 5.2, armed=False), wall=5.2)
+    s.on_actuator(actuator(3, 5.3, armed=True), wall=5.3)
+    s.on_actuator(actuator(4, 5.4, armed=False, tripped=True, reason="stale command"), wall=5.4)
+    s.on_actuator(actuator(5, 5.5, armed=True), wall=5.5)
     s.on_alive("simulator", False, wall=6.0)
     s.on_alive("simulator", True, wall=7.0)
     texts = [e["text"] for e in s.events]
@@ -80,11 +84,15 @@ def test_events_fault_latch_mode_trip_and_services():
         "fault detected: internal_leakage (DoF 0.800, leak 7.10 L/min)",
         "latch closed: DoF_set = 0.800",
         "guard tripped: command timeout",
+        "guard trip acknowledged by a disarm (arm to run again)",
+        "guard armed",
+        "guard tripped: stale command",
+        "guard trip cleared (re-armed)",
         "simulator gone",
         "simulator back",
     ]
     frame, cursors = s.frame({}, wall=7.0)
-    assert len(frame["events"]) == 7
+    assert len(frame["events"]) == 11
     frame, _ = s.frame(cursors, wall=7.0)
     assert frame["events"] == []
 

@@ -54,6 +54,8 @@ from eha.settings import ServiceSettings
 from eha.tuning.trial import TrialGains, TrialRefused
 
 log = logging.getLogger(__name__)
+#: How many vanished liveliness keys the controller remembers (see ControllerService._gone_keys).
+GONE_KEYS_KEPT = 256
 
 
 class ControllerSettings(ServiceSettings):
@@ -121,9 +123,11 @@ class ControllerService(Service):
         self._trip_note = ""
         # Online tuning: candidate gains are trials that revert unless confirmed.
         self._trial = TrialGains(settings.loop.healthy)
-        # Liveliness keys seen to go away: a trial whose owner is already gone is refused
-        # (its token can vanish while its gains request is still on the way).
-        self._gone_keys: set[str] = set()
+        # Liveliness keys seen to go away, the newest GONE_KEYS_KEPT in order: a trial whose owner is
+        # already gone is refused (its token can vanish while its gains request is still on the way).
+        # Bounded: every `eha tune --mode online` is an owner of its own; the trial's lease covers
+        # an owner forgotten long ago.
+        self._gone_keys: dict[str, None] = {}
         self._t_now = 0.0
 
     def setup(self) -> None:
@@ -157,12 +161,15 @@ class ControllerService(Service):
             with self._lock:
                 if sample.kind == zenoh.SampleKind.DELETE:
                     self._alive.discard(name)
-                    self._gone_keys.add(key)
+                    self._gone_keys.pop(key, None)
+                    self._gone_keys[key] = None
+                    if len(self._gone_keys) > GONE_KEYS_KEPT:
+                        del self._gone_keys[next(iter(self._gone_keys))]
                     # A trial's owner is a liveliness key of this rig: a killed tuner reverts it.
                     self._apply_healthy(self._trial.owner_lost(key))
                 else:
                     self._alive.add(name)
-                    self._gone_keys.discard(key)
+                    self._gone_keys.pop(key, None)
                 self._fault.set_alive(self._fault.value is not None and self._fault.value.source in self._alive)
 
         self._declared.append(self.session.liveliness().declare_subscriber(self.keys.alive_all, on_token,

@@ -191,7 +191,9 @@ class DashState:
         if m.tripped and (p is None or not p.tripped):
             self.event(wall, "trip", f"guard tripped: {m.reason}", m.t)
         elif p is not None and p.tripped and not m.tripped:
-            self.event(wall, "trip", "guard trip cleared (re-armed)" if m.armed else "guard trip cleared", m.t)
+            # Unarmed: a disarm acknowledged the trip; the machine stays stopped until someone arms it.
+            self.event(wall, "trip", "guard trip cleared (re-armed)" if m.armed
+                       else "guard trip acknowledged by a disarm (arm to run again)", m.t)
         elif p is not None and m.armed != p.armed and not m.tripped:
             self.event(wall, "guard", "guard armed" if m.armed else f"guard disarmed: {m.reason}", m.t)
         self.latest["actuator"] = Latest(m, wall)

@@ -103,6 +103,9 @@ class FaultDetectorService(Service):
     """Online fault detection (flow balance, or the DoF of thesis 4.4) with dormant/active states (5.4.2)."""
 
     name = "fault-detector"
+    # What a user watching the detector needs from its first status (docs/robustness.md): 0 until it happens.
+    counter_names = ("samples", "published", "undecidable", "sequence_gaps", "stale_samples", "source_restarts",
+                     "bad_samples", "bridged_samples", "worker_error", "dormant", "activated")
 
     def __init__(self, settings: FaultDetectorSettings, session) -> None:
         super().__init__(settings, session)
