@@ -3,15 +3,23 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
+import sys
 import time
+import uuid
 
 import pytest
 
-from eha.client import request
+from eha.client import alive_services, open_client, request
 from eha.codec import decode_strict
+from eha.keys import Keys
 from eha.messages import ServiceStatus
+from eha.processes import spawn
 from eha.recording import load_recording, read_manifest
+from eha.zenoh_config import ZenohSettings
+
+from .conftest import free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -86,3 +94,26 @@ def test_a_10_mb_payload_is_refused_before_it_is_buffered(rig, tmp_path):
     stop = cmd("stop")
     assert stop.ok and stop.state["dropped"]["sensor_raw"] == refused and stop.state["counts"]["sensor_raw"] == 0
     rig.stop("recorder")
+
+
+def test_eha_up_says_when_its_recorder_stops_a_recording(tiny_fs, tmp_path):
+    rig, endpoint = f"uprec{uuid.uuid4().hex[:6]}", f"tcp/127.0.0.1:{free_port()}"
+    up = spawn([sys.executable, "-m", "eha.cli.main", "--hub", endpoint, "--rig", rig, "up", "--healthy",
+                "--profile", "step-0.05", "--no-live", "--services", "simulator,controller,recorder", "--log-dir", str(tmp_path / "logs")],
+               stdout=subprocess.PIPE, text=True)
+    try:
+        with open_client(ZenohSettings(rig=rig, connect=[endpoint])) as session:
+            keys = Keys(rig)
+            wait_until(lambda: alive_services(session, keys, timeout=0.3), lambda a: "recorder" in a, 120.0,
+                       "the recorder of eha up alive")
+            ack = request(session, keys.command("recorder", "start"),
+                          {"path": str(tiny_fs / "rec"), "streams": ["sensor_raw", "sim_truth", "actuator_state"]},
+                          timeout=10.0)
+            assert ack.ok, ack.message
+        out, _ = up.communicate(timeout=180)
+    finally:
+        if up.poll() is None:
+            up.kill()  # its services die with it
+            up.communicate()
+    assert "the recorder stopped its recording: ENOSPC" in out, out[-3000:]
+    assert re.search(r"^  recording stopped\s+ENOSPC", out, re.MULTILINE) and up.returncode == 0, out[-3000:]

@@ -117,6 +117,68 @@ def hub(
         session.close()
 
 
+def aborted_recordings(before: dict[str, int], now: dict[str, int]) -> list[str]:
+    """The write errors (errno names) that stopped a recording between two recorder statuses.
+
+    >>> aborted_recordings({"recording_aborted:ENOSPC": 1}, {"recording_aborted:ENOSPC": 2, "recordings": 3})
+    ['ENOSPC']
+    """
+    prefix = "recording_aborted:"
+    return sorted(name[len(prefix):] for name, n in now.items()
+                  if name.startswith(prefix) and n > before.get(name, 0))
+
+
+class RecorderWatch:
+    """Asks the recorder's status every ``period_s`` without blocking ``eha up``'s loop.
+
+    A recording that a write error stopped (disk full, I/O error) is otherwise noticed only
+    by whoever next asks ``eha record stop``; ``eha up`` says it the moment it sees it.
+    """
+
+    def __init__(self, session, keys, period_s: float = 2.0, timeout_s: float = 1.0) -> None:
+        self.session, self.key = session, keys.status("recorder")
+        self.period_s, self.timeout_s = period_s, timeout_s
+        self.counters: dict[str, int] | None = None  # the first status is the baseline
+        self.aborted: list[str] = []
+        self._pending = None
+        self._asked = -math.inf
+
+    def poll(self, now: float) -> list[str]:
+        """Errno names of recordings stopped since the last poll (non-blocking)."""
+        import zenoh
+
+        from eha.codec import decode_strict
+        from eha.messages import ServiceStatus
+
+        new: list[str] = []
+        if self._pending is not None:
+            try:
+                reply = self._pending.try_recv()
+            except zenoh.ZError:  # the query ended with no (more) replies: nobody answered
+                reply, self._pending = None, None
+            if reply is not None and reply.ok is not None:
+                self._pending = None
+                try:
+                    counters = decode_strict(ServiceStatus, reply.ok.payload.to_bytes()).counters
+                except ValueError:
+                    counters = None
+                if counters is not None:
+                    new = self.seen(counters)
+            elif now - self._asked > self.timeout_s:
+                self._pending = None  # unanswered (a busy recorder): ask again later
+        if self._pending is None and now - self._asked >= self.period_s:
+            self._asked = now
+            self._pending = self.session.get(self.key, timeout=self.timeout_s)
+        return new
+
+    def seen(self, counters: dict[str, int]) -> list[str]:
+        """Take a recorder status's counters; the aborts since the one before (none for the first)."""
+        new = aborted_recordings(self.counters, counters) if self.counters is not None else []
+        self.counters = counters
+        self.aborted += new
+        return new
+
+
 @dataclass
 class Trace:
     """What ``eha up`` collects from the control status stream for its summary.
@@ -444,6 +506,7 @@ def up(
     interrupted = False
     security_line = ""
     run_wall_s: float | None = None
+    recorder: RecorderWatch | None = None
     previous_handlers = _stop_on_sigterm()
     try:
         # A secure session authenticates as one role: under --secure every service has its own process.
@@ -485,6 +548,7 @@ def up(
             fail(f"controller refused the run: {ack.message}")
         typer.echo(f"running profile {profile!r} ({ack.state.get('duration_s', float('nan')):.1f} s), Ctrl-C to stop")
         pending = list(schedule)
+        recorder = RecorderWatch(hub, tgt.keys) if "recorder" in names else None
         last_print = 0.0
         tty = sys.stdout.isatty()
         run_wall_start = time.monotonic()
@@ -506,6 +570,10 @@ def up(
                 # On a terminal the line is redrawn in place (\x1b[K clears what a longer one left);
                 # into a file or pipe it is a plain line every few seconds.
                 typer.echo(f"\r{line}\x1b[K" if tty else line, nl=not tty)
+            for kind in recorder.poll(time.monotonic()) if recorder is not None else ():
+                typer.secho(("\n" if tty else "") + f"[t={run_t:7.2f} s] the recorder stopped its recording: {kind} "
+                            f"(every complete row is kept; `eha record stop` gives the reason); the run goes on",
+                            fg=typer.colors.RED)
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if dead:
                 fail(f"\n{', '.join(dead)} exited; see {log_dir}")
@@ -521,6 +589,8 @@ def up(
             for st in service_status(hub, tgt.keys, timeout=0.5):
                 if st.service == "simulator":
                     sim_counters = st.counters
+                elif st.service == "recorder" and recorder is not None:
+                    recorder.seen(st.counters)  # an abort since its last poll still makes the summary
         except Exception as exc:  # the summary is best effort once services are going down
             typer.echo(f"(no simulator counters: {exc})")
         stop_processes(procs.values(), timeout=5.0)
@@ -538,6 +608,9 @@ def up(
         typer.echo(f"  {line}")
     if security_line:
         typer.echo(f"  {security_line}")
+    if recorder is not None and recorder.aborted:
+        typer.secho(f"  {'recording stopped':22s} {', '.join(recorder.aborted)} (a write error; see the recorder's log)",
+                    fg=typer.colors.RED)
     if trace.note:
         typer.secho(f"  run ended early: {trace.note}", fg=typer.colors.RED)
         typer.echo("  (the loop missed its command deadline: on a busy machine try --rt 20 as root,"

@@ -1,0 +1,58 @@
+"""`eha up` notices a recording that a write error stopped, without blocking its loop."""
+
+import json
+import time
+
+import zenoh
+
+from eha.cli.up import RecorderWatch, aborted_recordings
+from eha.codec import encode
+from eha.keys import Keys
+from eha.messages import ServiceStatus
+
+
+def test_only_new_aborts_count():
+    assert aborted_recordings({}, {"recordings": 2}) == []
+    assert aborted_recordings({"recording_aborted:EIO": 1}, {"recording_aborted:EIO": 1}) == []
+    assert aborted_recordings({"recording_aborted:EIO": 1},
+                              {"recording_aborted:EIO": 1, "recording_aborted:ENOSPC": 1}) == ["ENOSPC"]
+
+
+def _session():
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("peer"))
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(config)
+
+
+def test_the_watch_reports_an_abort_once_and_never_blocks():
+    keys = Keys("watch")
+    counters = {"recordings": 1}
+
+    def on_query(query):
+        query.reply(keys.status("recorder"), encode(ServiceStatus(
+            service="recorder", instance="recorder", package_version="0", uptime_s=1.0, counters=dict(counters))))
+
+    session = _session()
+    try:
+        queryable = session.declare_queryable(keys.status("recorder"), on_query)
+        watch = RecorderWatch(session, keys, period_s=0.05, timeout_s=1.0)
+
+        def polled(seconds: float) -> list[str]:
+            seen, end = [], time.monotonic() + seconds
+            while time.monotonic() < end:
+                t0 = time.monotonic()
+                seen += watch.poll(t0)
+                assert time.monotonic() - t0 < 0.05  # never waits for the reply
+                time.sleep(0.01)
+            return seen
+
+        assert polled(0.5) == [] and watch.counters == {"recordings": 1}
+        counters["recording_aborted:ENOSPC"] = 1
+        assert polled(0.5) == ["ENOSPC"]
+        assert polled(0.3) == [] and watch.aborted == ["ENOSPC"]
+        queryable.undeclare()
+        assert polled(0.3) == []  # nobody answers: asked again, nothing reported
+    finally:
+        session.close()
