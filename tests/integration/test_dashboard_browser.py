@@ -48,6 +48,10 @@ def browser(tmp_path_factory):
         context = pw.chromium.launch_persistent_context(
             str(tmp_path_factory.mktemp("chromium-profile")), executable_path=CHROMIUM, headless=True, args=ARGS,
             viewport={"width": 1500, "height": 1000})
+        # Playwright's 30 s for a page load: beside two CPU burners one load of the operator page took
+        # longer (the dashboard, Chromium and both test workers share 2 cores). The latency a user sees
+        # is measured by tools/bench/bench_dashboard.py, not here.
+        context.set_default_navigation_timeout(120_000)
         try:
             yield context
         finally:
