@@ -54,6 +54,22 @@ DOUBLE_START_QUERY_TIMEOUT_S = 0.5
 ALREADY_RUNNING_EXIT = 3
 
 
+def publisher_options(keys: Keys, key: str) -> dict[str, Any]:
+    """Zenoh publisher options of ``key`` from :data:`eha.keys.STREAM_QOS` (Zenoh's defaults off the table).
+
+    Every publisher of a stream uses them, the services' and a tool's standing in for one.
+    """
+    import zenoh
+
+    # express: send at once instead of waiting to batch (a loop wants latency, not throughput)
+    options: dict[str, Any] = {"express": True}
+    for suffix, (priority, congestion) in STREAM_QOS.items():
+        if key == keys.stream(suffix):
+            options["priority"] = getattr(zenoh.Priority, priority)
+            options["congestion_control"] = getattr(zenoh.CongestionControl, congestion)
+    return options
+
+
 class AlreadyRunning(RuntimeError):
     """The same service instance is already alive on this rig."""
 
@@ -214,16 +230,7 @@ class Service:
         pub.put(encode(message))
 
     def _qos(self, key: str) -> dict[str, Any]:
-        """Publisher options of ``key`` from :data:`eha.keys.STREAM_QOS` (Zenoh's defaults off the table)."""
-        import zenoh
-
-        # express: send at once instead of waiting to batch (a loop wants latency, not throughput)
-        options: dict[str, Any] = {"express": True}
-        for suffix, (priority, congestion) in STREAM_QOS.items():
-            if key == self.keys.stream(suffix):
-                options["priority"] = getattr(zenoh.Priority, priority)
-                options["congestion_control"] = getattr(zenoh.CongestionControl, congestion)
-        return options
+        return publisher_options(self.keys, key)
 
     def command(self, domain: str, verb: str, handler: Callable[[Request], Ack]) -> None:
         """Answer ``eha/<rig>/<domain>/cmd/<verb>`` queries with the :class:`Ack` of ``handler``."""

@@ -14,6 +14,7 @@ from contextlib import contextmanager
 
 from eha.codec import encode
 from eha.messages import Ack, ActuatorCommand, ActuatorState, SensorSample
+from eha.service import publisher_options
 
 DT = 1e-3
 
@@ -36,7 +37,9 @@ class FakeActuator:
             session.declare_queryable(keys.command("actuator", "arm"), self._on_arm),
             session.declare_queryable(keys.command("actuator", "disarm"), self._on_disarm),
         ]
-        self._pub = session.declare_publisher(keys.sensor_raw, express=True)
+        # The QoS of every sensor/raw publisher (REAL_TIME, BLOCK): a sample dropped on a busy machine
+        # would never be answered, and a test waits for the answer to each one it sends.
+        self._pub = session.declare_publisher(keys.sensor_raw, **publisher_options(keys, keys.sensor_raw))
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 

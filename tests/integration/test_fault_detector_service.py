@@ -17,6 +17,7 @@ from eha.detection.calibration import calibrate
 from eha.detection.dof import degree_of_fault_trajectory, thesis_lab_rig
 from eha.detection.flow_balance import FlowDecision, default_model, flow_blocks, flow_estimates
 from eha.messages import ActuatorCommand, ControlStatus, DenoisedSample, FaultStatus, SensorSample
+from eha.service import publisher_options
 
 pytestmark = pytest.mark.integration
 
@@ -58,7 +59,7 @@ def denoised(source, seq, t, p_b):
 
 
 def publish(rig, key, payloads):
-    pub = rig.session.declare_publisher(key)
+    pub = rig.session.declare_publisher(key, **publisher_options(rig.keys, key))  # a burst: BLOCK, not DROP
     try:
         for i, p in enumerate(payloads):
             pub.put(p)

@@ -13,6 +13,7 @@ from eha.client import request, service_status
 from eha.codec import decode_strict, encode
 from eha.hardware import MotorStage
 from eha.messages import ActuatorCommand, ActuatorState, SensorSample
+from eha.service import publisher_options
 
 pytestmark = pytest.mark.integration
 
@@ -39,7 +40,8 @@ class Responder:
     def __init__(self, rig, u: float = U) -> None:
         self.on = False
         self.u = u
-        self._pub = rig.session.declare_publisher(rig.keys.actuator_command)
+        self._pub = rig.session.declare_publisher(rig.keys.actuator_command,
+                                                  **publisher_options(rig.keys, rig.keys.actuator_command))
         self._sub = rig.session.declare_subscriber(rig.keys.sensor_raw, self._answer)
         self._lock = threading.Lock()
 
