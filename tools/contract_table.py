@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from eha.keys import Keys
+from eha.keys import STREAM_QOS, Keys
 from eha.messages import STREAMS, Ack, Request, ServiceStatus
 
 BEGIN = "<!-- BEGIN GENERATED: tools/contract_table.py -->"
@@ -49,10 +49,15 @@ def fields_table(model) -> list[str]:
 
 def generate() -> str:
     keys = Keys("RIG")
-    out = [BEGIN, "", "### Streams", "", "| key | message | publisher | rate |", "|---|---|---|---|"]
+    out = [BEGIN, "", "### Streams", "",
+           "QoS: the publishers' Zenoh priority and congestion control (`eha.keys.STREAM_QOS`; all express).", "",
+           "| key | message | publisher | rate | QoS |", "|---|---|---|---|---|"]
     for attr, model in STREAMS.items():
         publisher, rate = PUBLISHERS[attr]
-        out.append(f"| `{getattr(keys, attr).replace('RIG', '<rig>')}` | `{model.__name__}` (`{model.SCHEMA}`) | {publisher} | {rate} |")
+        key = getattr(keys, attr)
+        priority, congestion = STREAM_QOS[key.removeprefix("eha/RIG/")]
+        out.append(f"| `{key.replace('RIG', '<rig>')}` | `{model.__name__}` (`{model.SCHEMA}`) | {publisher} | {rate} "
+                   f"| {priority}, {congestion} |")
     out += ["", "### Fields", ""]
     for model in (*STREAMS.values(), Request, Ack, ServiceStatus):
         out += [f"#### `{model.__name__}` — schema `{model.SCHEMA}`", "", (model.__doc__ or "").strip(), ""]

@@ -139,16 +139,19 @@ joystick_app = typer.Typer(help="Virtual joystick: publish operator/joystick sam
 
 
 class _Publisher:
-    """Numbered JoystickSample puts on one session."""
+    """Numbered JoystickSample puts on one session, with the stream's QoS (``eha.keys.STREAM_QOS``)."""
 
-    def __init__(self, session, key: str, source: str = "virtual-joystick") -> None:
-        self.session, self.key, self.source, self.seq = session, key, source, 0
+    def __init__(self, session, keys, source: str = "virtual-joystick") -> None:
+        from eha.service import publisher_options
+
+        self.pub = session.declare_publisher(keys.joystick, **publisher_options(keys, keys.joystick))
+        self.source, self.seq = source, 0
 
     def put(self, t: float, value: float) -> None:
         from eha.codec import encode
         from eha.messages import JoystickSample
 
-        self.session.put(self.key, encode(JoystickSample(source=self.source, seq=self.seq, t=t, value=value)))
+        self.pub.put(encode(JoystickSample(source=self.source, seq=self.seq, t=t, value=value)))
         self.seq += 1
 
 
@@ -172,7 +175,7 @@ def joystick_script(
     values = np.interp(times, t, v)
     try:
         with open_client(tgt.zenoh()) as session:
-            pub = _Publisher(session, tgt.keys.joystick)
+            pub = _Publisher(session, tgt.keys)
             start = time.monotonic()
             for tk, vk in zip(times, values):
                 delay = start + tk - time.monotonic()
@@ -213,7 +216,7 @@ def joystick_keys(
     value = 0.0
     try:
         with open_client(tgt.zenoh()) as session:
-            pub = _Publisher(session, tgt.keys.joystick)
+            pub = _Publisher(session, tgt.keys)
             tty.setcbreak(fd)
             start = time.monotonic()
             typer.echo("arrows or + - move the axis, space centres, q quits")
