@@ -318,7 +318,8 @@ class Service:
                                                        timeout=DOUBLE_START_QUERY_TIMEOUT_S)
                 stamps = [str(r.ok.key_expr).rsplit("/", 1)[1] for r in claims if r.ok is not None]
                 if any(stamp < self._claim_stamp for stamp in stamps):
-                    other = " (another instance is starting at the same moment and claimed the name first)"
+                    # Starting beside this one, or running and not yet seen by its status or token.
+                    other = " (another instance claimed the name first)"
             if other is not None or time.monotonic() >= deadline:
                 break
             time.sleep(DOUBLE_START_RETRY_S)

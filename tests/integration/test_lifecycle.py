@@ -41,33 +41,43 @@ def test_status_then_clean_exit(rig, sig):
 
 def test_a_second_instance_on_the_same_rig_is_refused_naming_the_first(rig):
     rig.start("simulator", "timing=realtime", "rate_hz=200")
-    twin = rig.start("simulator-twin", wait=False, service="simulator")
-    assert twin.wait(120) == ALREADY_RUNNING_EXIT
-    log = (rig.log_dir / "simulator-twin.log").read_text()
-    # Named with its version and uptime when its status query answers within the check's 0.5 s query timeout,
-    # else by its liveliness token alone (a busy first instance may answer late).
-    named = f"simulator is already running on rig {rig.keys.rig!r}"
-    assert f"{named} (version {__version__}, up " in log or f"{named}; stop it first" in log
-    assert "--set instance=NAME" in log and "Traceback" not in log
-    assert "simulator" in rig.alive()  # the first one serves on
-    assert rig.stop("simulator") == 0
+    try:
+        twin = rig.start("simulator-twin", wait=False, service="simulator")
+        assert twin.wait(120) == ALREADY_RUNNING_EXIT
+        rig.procs.pop("simulator-twin")
+        log = (rig.log_dir / "simulator-twin.log").read_text()
+        # Named with its version and uptime when its status query answers within the check's 0.5 s query
+        # timeout, else by its liveliness token or its start-up claim (a busy first instance may answer late).
+        named = f"simulator is already running on rig {rig.keys.rig!r}"
+        assert any(f"{named}{how}" in log for how in (f" (version {__version__}, up ", "; stop it first",
+                                                        " (another instance claimed the name first)")), log
+        assert "--set instance=NAME" in log and "Traceback" not in log
+        assert "simulator" in rig.alive()  # the first one serves on
+    finally:
+        assert rig.stop("simulator") == 0  # the next test starts its own on this rig
 
 
 def test_of_two_instances_started_at_the_same_moment_exactly_one_runs(rig):
     twins = {name: rig.start(name, "timing=realtime", "rate_hz=200", wait=False, service="simulator")
              for name in ("simulator-a", "simulator-b")}
-    deadline = time.monotonic() + 120
-    while not any(p.poll() is not None for p in twins.values()):
-        assert time.monotonic() < deadline, "neither instance gave way"
-        time.sleep(0.05)
-    refused = next(name for name, p in twins.items() if p.poll() is not None)
-    runner = next(name for name in twins if name != refused)
-    assert twins[refused].wait() == ALREADY_RUNNING_EXIT
-    assert "simulator is already running" in (rig.log_dir / f"{refused}.log").read_text()
-    rig.wait_alive("simulator", twins[runner])  # alive only once its own check has passed
-    assert rig.alive() == ["simulator"]
-    assert rig.stop(runner) == 0
-    rig.procs.pop(refused)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.poll() is not None for p in twins.values()):
+            assert time.monotonic() < deadline, "neither instance gave way"
+            time.sleep(0.05)
+        refused = next(name for name, p in twins.items() if p.poll() is not None)
+        runner = next(name for name in twins if name != refused)
+        assert twins[refused].wait() == ALREADY_RUNNING_EXIT
+        assert "simulator is already running" in (rig.log_dir / f"{refused}.log").read_text()
+        rig.wait_alive("simulator", twins[runner])  # alive only once its own check has passed
+        assert rig.alive() == ["simulator"]
+        assert rig.stop(runner) == 0
+    finally:
+        for name in twins:  # the next test starts its own on this rig
+            proc = rig.procs.pop(name, None)
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                proc.wait(10)
 
 
 def _children(pid: int) -> list[int]:
