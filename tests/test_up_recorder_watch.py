@@ -1,4 +1,4 @@
-"""`eha up` notices a recording that a write error stopped, without blocking its loop."""
+"""`eha up` reports what went wrong during a run: a stopped recording (without blocking its loop), a guard trip."""
 
 import json
 import time
@@ -56,3 +56,12 @@ def test_the_watch_reports_an_abort_once_and_never_blocks():
         assert polled(0.3) == []  # nobody answers: asked again, nothing reported
     finally:
         session.close()
+
+
+def test_the_trip_advice_fits_the_timing():
+    from eha.cli.up import trip_advice
+
+    assert "--timing lockstep" in trip_advice("actuator guard tripped: no valid command for 0.050 s", "paced")
+    lockstep = trip_advice("actuator guard tripped: no command for sample 7 within 1 s", "lockstep")
+    assert "lock-step wait" in lockstep and "--timing lockstep" not in lockstep
+    assert trip_advice("actuator restarted: its sample clock is before the run's start", "realtime") == ""

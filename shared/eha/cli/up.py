@@ -117,6 +117,22 @@ def hub(
         session.close()
 
 
+def trip_advice(note: str, timing: str) -> str:
+    """What to try after a run that the actuator's guard ended (empty for any other early end).
+
+    >>> trip_advice("actuator guard tripped: no valid command for 0.050 s", "realtime")[:40]
+    'the loop missed its command deadline: on'
+    >>> trip_advice("actuator guard tripped: no command for sample 7 within 1 s", "lockstep")[:33]
+    'the controller answered no sample'
+    """
+    if "guard tripped" not in note:
+        return ""
+    if timing == "lockstep":
+        return ("the controller answered no sample within the lock-step wait: see its log in the log "
+                "directory below")
+    return "the loop missed its command deadline: on a busy machine try --rt 20 as root, or --timing lockstep"
+
+
 def aborted_recordings(before: dict[str, int], now: dict[str, int]) -> list[str]:
     """The write errors (errno names) that stopped a recording between two recorder statuses.
 
@@ -613,8 +629,9 @@ def up(
                     fg=typer.colors.RED)
     if trace.note:
         typer.secho(f"  run ended early: {trace.note}", fg=typer.colors.RED)
-        typer.echo("  (the loop missed its command deadline: on a busy machine try --rt 20 as root,"
-                   " or --timing lockstep)")
+        advice = trip_advice(trace.note, timing)
+        if advice:
+            typer.echo(f"  ({advice})")
     late_line = late_commands_line(sim_counters)
     if late_line:
         typer.echo(f"  {late_line}")
