@@ -58,7 +58,7 @@ def alive_services(session: Any, keys: Keys, timeout: float = 1.0) -> list[str]:
 
 def service_status(session: Any, keys: Keys, timeout: float = 1.0) -> list[ServiceStatus]:
     """The status replies of this rig's services, sorted by instance."""
-    return _statuses(session.get(keys.status_all, timeout=timeout))
+    return decode_statuses(session.get(keys.status_all, timeout=timeout))
 
 
 def rig_overview(session: Any, keys: Keys, timeout: float = 1.0) -> tuple[list[str], list[ServiceStatus]]:
@@ -69,14 +69,15 @@ def rig_overview(session: Any, keys: Keys, timeout: float = 1.0) -> tuple[list[s
     """
     alive = session.liveliness().get(keys.alive_all, timeout=timeout)
     statuses = session.get(keys.status_all, timeout=timeout)
-    return _alive_names(keys, alive), _statuses(statuses)
+    return _alive_names(keys, alive), decode_statuses(statuses)
 
 
 def _alive_names(keys: Keys, replies: Any) -> list[str]:
     return sorted(keys.service_of_alive_key(str(r.ok.key_expr)) for r in replies if r.ok is not None)
 
 
-def _statuses(replies: Any) -> list[ServiceStatus]:
+def decode_statuses(replies: Any) -> list[ServiceStatus]:
+    """The :class:`ServiceStatus` of each reply, sorted by instance; one that does not decode is logged."""
     out = []
     for reply in replies:
         if reply.ok is None:

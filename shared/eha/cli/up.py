@@ -163,8 +163,7 @@ class RecorderWatch:
         """Errno names of recordings stopped since the last poll (non-blocking)."""
         import zenoh
 
-        from eha.codec import decode_strict
-        from eha.messages import ServiceStatus
+        from eha.client import decode_statuses
 
         new: list[str] = []
         if self._pending is not None:
@@ -174,12 +173,8 @@ class RecorderWatch:
                 reply, self._pending = None, None
             if reply is not None and reply.ok is not None:
                 self._pending = None
-                try:
-                    counters = decode_strict(ServiceStatus, reply.ok.payload.to_bytes()).counters
-                except ValueError:
-                    counters = None
-                if counters is not None:
-                    new = self.seen(counters)
+                for status in decode_statuses([reply]):  # one that does not decode is logged and skipped
+                    new = self.seen(status.counters)
             elif now - self._asked > self.timeout_s:
                 self._pending = None  # unanswered (a busy recorder): ask again later
         if self._pending is None and now - self._asked >= self.period_s:
