@@ -129,13 +129,11 @@ def test_keys_follow_the_documented_form():
 def test_every_stream_has_its_qos_and_the_loop_outranks_telemetry():
     import zenoh
 
-    from eha.service import Service
-    from eha.settings import ServiceSettings
+    from eha.service import publisher_options
 
     k = Keys("q")
     assert {k.stream(suffix) for suffix in STREAM_QOS} == {getattr(k, name) for name in STREAMS}
-    service = Service(ServiceSettings(), session=None)
-    qos = {suffix: service._qos(service.keys.stream(suffix)) for suffix in STREAM_QOS}
+    qos = {suffix: publisher_options(k, k.stream(suffix)) for suffix in STREAM_QOS}
     for options in qos.values():
         assert options["express"] is True
     rank = {suffix: int(options["priority"]) for suffix, options in qos.items()}  # lower is more urgent
@@ -144,4 +142,4 @@ def test_every_stream_has_its_qos_and_the_loop_outranks_telemetry():
     assert all(rank[s] > loop for s in STREAM_QOS if s not in ("sensor/raw", "actuator/command"))
     blocking = {s for s, o in qos.items() if o["congestion_control"] == zenoh.CongestionControl.BLOCK}
     assert blocking == set(LOSSLESS_STREAMS) == {"sensor/raw", "actuator/command", "sensor/denoised", "fault/dof"}
-    assert "priority" not in service._qos("eha/q/some/other")
+    assert "priority" not in publisher_options(k, "eha/q/some/other")

@@ -226,11 +226,8 @@ class Service:
             return
         pub = self._publishers.get(key)
         if pub is None:
-            pub = self._publishers[key] = self.session.declare_publisher(key, **self._qos(key))
+            pub = self._publishers[key] = self.session.declare_publisher(key, **publisher_options(self.keys, key))
         pub.put(encode(message))
-
-    def _qos(self, key: str) -> dict[str, Any]:
-        return publisher_options(self.keys, key)
 
     def command(self, domain: str, verb: str, handler: Callable[[Request], Ack]) -> None:
         """Answer ``eha/<rig>/<domain>/cmd/<verb>`` queries with the :class:`Ack` of ``handler``."""
