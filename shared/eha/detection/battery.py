@@ -224,6 +224,8 @@ COMMISSION_CLASSES = ("four-pulse", "dig-and-dump", "joystick")
 
 
 COMMISSION_S = 80.0  # simulated seconds of each commissioning run
+#: Simulated seconds of one rig's commissioning (:func:`commission_rig` at its default length).
+RIG_COMMISSIONING_S = len(COMMISSION_CLASSES) * COMMISSION_S
 
 
 def commission_rig(plant: int, seconds: float = COMMISSION_S, base: FlowBalanceModel | None = None):
@@ -385,7 +387,7 @@ def _init_worker(queue):
 
 def _rig_seconds(cases) -> float:
     """Simulated seconds of one rig's job: its commissioning runs and its cases."""
-    return len(COMMISSION_CLASSES) * COMMISSION_S + sum(c.duration for c in cases)
+    return RIG_COMMISSIONING_S + sum(c.duration for c in cases)
 
 
 def _rig_job(args, on_seconds=None):
@@ -396,7 +398,7 @@ def _rig_job(args, on_seconds=None):
         on_seconds = _progress_queue.put
     commissioned, note = commission_rig(plant)
     if on_seconds:
-        on_seconds(len(COMMISSION_CLASSES) * COMMISSION_S)
+        on_seconds(RIG_COMMISSIONING_S)
     fractal = _fractal_model() if fractal_every else None
     models = {"packaged": default_model(), "commissioned": commissioned}
     out = {"packaged": [], "commissioned": []}
