@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import threading
 import tracemalloc
 
 import numpy as np
 import pytest
 
-from eha.cli.up import Trace
+from eha.cli.up import StatusInbox, Trace
 from eha.messages import ControlStatus
 
 
@@ -49,3 +50,32 @@ def test_memory_is_flat_however_long_the_run():
     grown = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()
     assert grown < 10_000, grown  # a list per column would hold ~10 MB by now
+
+
+def test_status_inbox_is_bounded_and_counts_what_it_drops():
+    inbox = StatusInbox(capacity=100)
+    for k in range(250):
+        inbox.put(k.to_bytes(2, "big"))
+    taken = [int.from_bytes(p, "big") for p in inbox.take()]
+    assert taken == list(range(150, 250)) and inbox.dropped == 150
+    assert list(inbox.take()) == []
+
+
+def test_status_inbox_loses_nothing_uncounted_while_the_loop_drains():
+    inbox = StatusInbox(capacity=64)
+    n = 20_000
+    taken: list[bytes] = []
+
+    def produce() -> None:
+        for k in range(n):
+            inbox.put(k.to_bytes(4, "big"))
+
+    producer = threading.Thread(target=produce)
+    producer.start()
+    while producer.is_alive():
+        taken.extend(inbox.take())
+    producer.join()
+    taken.extend(inbox.take())
+    seqs = [int.from_bytes(p, "big") for p in taken]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # in order, none twice
+    assert len(seqs) + inbox.dropped == n

@@ -133,6 +133,37 @@ def trip_advice(note: str, timing: str) -> str:
     return "the loop missed its command deadline: on a busy machine try --rt 20 as root, or --timing lockstep"
 
 
+class StatusInbox:
+    """Control-status payloads from the Zenoh callback to ``eha up``'s loop, bounded.
+
+    The callback only keeps the bytes: decoding there would slow the transport down enough
+    for Zenoh to drop status samples; the loop decodes (and releases) them. A loop held up
+    for ``capacity`` samples loses the oldest, counted in ``dropped``.
+    """
+
+    def __init__(self, capacity: int = 20_000) -> None:  # 20 s of a 1 kHz loop
+        self.capacity = capacity
+        self.dropped = 0
+        self._payloads: deque[bytes] = deque(maxlen=capacity)
+        self._lock = threading.Lock()  # held for an append or a swap: the callback never waits long
+
+    def put(self, payload: bytes) -> None:
+        with self._lock:
+            if len(self._payloads) == self.capacity:
+                self.dropped += 1
+            self._payloads.append(payload)
+
+    def on_sample(self, sample) -> None:
+        self.put(sample.payload.to_bytes())
+
+    def take(self) -> list[bytes]:
+        """Everything queued, oldest first; the inbox is empty afterwards."""
+        with self._lock:
+            taken = list(self._payloads)
+            self._payloads.clear()
+        return taken
+
+
 def aborted_recordings(before: dict[str, int], now: dict[str, int]) -> list[str]:
     """The write errors (errno names) that stopped a recording between two recorder statuses.
 
@@ -501,16 +532,11 @@ def up(
     decoder = Decoder()
     key = tgt.keys.control_status
 
-    # The callback only keeps the bytes: decoding there would slow the transport down
-    # enough for Zenoh to drop status samples; the main loop decodes (and releases) them.
-    payloads: deque[bytes] = deque()
-
-    def on_status(sample) -> None:
-        payloads.append(sample.payload.to_bytes())  # deque.append/popleft are atomic under the GIL
+    inbox = StatusInbox()
 
     def drain() -> None:
-        for _ in range(len(payloads)):
-            msg = decoder.decode(key, ControlStatus, payloads.popleft())
+        for payload in inbox.take():
+            msg = decoder.decode(key, ControlStatus, payload)
             if msg is not None:
                 trace.add(msg)
 
@@ -548,7 +574,7 @@ def up(
                              f"enforced by the hub and checked by each of the {len(names)} services")
         if "dashboard" in names:
             typer.echo(f"dashboard: http://{dashboard_listen}/")
-        sub = hub.declare_subscriber(key, on_status)
+        sub = hub.declare_subscriber(key, inbox.on_sample)
         if load:
             typer.echo(request(hub, tgt.keys.command("sim", "load"), {"mass": load}).message)
         ack = request(hub, tgt.keys.command("control", "gains"), {"set": "controller", "kind": controller})
@@ -627,6 +653,9 @@ def up(
         advice = trip_advice(trace.note, timing)
         if advice:
             typer.echo(f"  ({advice})")
+    if inbox.dropped:
+        typer.secho(f"  {'statuses not summarised':22s} {inbox.dropped}: eha up's own loop fell "
+                    f"{inbox.capacity} statuses behind", fg=typer.colors.YELLOW)
     late_line = late_commands_line(sim_counters)
     if late_line:
         typer.echo(f"  {late_line}")
