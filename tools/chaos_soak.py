@@ -189,6 +189,31 @@ class Soak:
             return None
         return None
 
+    def guard_trips(self) -> int | None:
+        st = self.status("simulator", timeout=1.0)
+        return None if st is None else st.counters.get("guard_trips", 0)
+
+    def through_hub_restart(self, trips_before: int | None, reopened: float, timeout: float = 10.0) -> dict:
+        """What a hub restart did to the loop, judged once the hub hears the services again.
+
+        The hub is this tool's only view, so what happened while it was down is read from the
+        simulator's own guard counter: no new trip and commands flowing again means the
+        services' direct links carried the loop through; a new trip is the guard's safe state
+        (taken within its budget by construction, not observable from here).
+        """
+        deadline = reopened + timeout
+        while time.monotonic() < deadline and self.watch.last_command_wall < reopened:
+            time.sleep(0.05)
+        heard = self.watch.last_command_wall >= reopened
+        trips_after = self.guard_trips()
+        if trips_before is None or trips_after is None:
+            return {"to_safe_s": None, "why": "the simulator's guard counter was not readable"}
+        if trips_after > trips_before:
+            return {"tripped_during_outage": True}
+        if heard:
+            return {"tracking": True, "commands_seen_again_s": round(self.watch.last_command_wall - reopened, 3)}
+        return {"to_safe_s": None, "why": f"no command seen {timeout:g} s after the restart and no trip"}
+
     def wait_up(self, names, timeout: float = 180.0) -> None:
         deadline = time.monotonic() + timeout
         for name in names:
@@ -254,9 +279,11 @@ class Soak:
             proc.send_signal(signal.SIGCONT)
             note["service"] = name
         elif kind == "hub-restart":
+            before = self.guard_trips()
             self.close_hub()
             time.sleep(1.0)
             self.open_hub()
+            note.update(self.through_hub_restart(before, time.monotonic()))
         elif kind == "malformed":
             keys = [self.rig.sensor_raw, self.rig.actuator_command, self.rig.actuator_state, self.rig.fault_dof,
                     self.rig.control_status, self.rig.joystick]
@@ -280,15 +307,12 @@ class Soak:
                 self.session.put(key, bytes(10 * 1024 * 1024), congestion_control=zenoh.CongestionControl.BLOCK)
         elif kind == "disk-full":
             note.update(self.disk_full())
-        if kind in ("sigkill", "sigstop", "restart") and name == "controller" or kind == "hub-restart":
+        if kind in ("sigkill", "sigstop", "restart") and name == "controller":
             # The command path was cut: the actuator must be safe within the guard's budget. (A killed
             # simulator is the actuator side itself: its outputs end with it.)
             time.sleep(0.5)
-            if kind == "hub-restart" and self.watch.last_command_wall > time.monotonic() - 0.2:
-                note["tracking"] = True  # the services' own links carried the loop through
-            else:
-                to_safe = self.watch.safe_or_tracking_after(wall)
-                note["to_safe_s"] = None if to_safe is None else round(to_safe, 3)
+            to_safe = self.watch.safe_or_tracking_after(wall)
+            note["to_safe_s"] = None if to_safe is None else round(to_safe, 3)
         return note
 
     def disk_full(self) -> dict:
@@ -404,6 +428,8 @@ class Soak:
             "max_applied_command_age_s": round(self.watch.max_command_age_s, 3),
             "max_time_to_safe_s": max(safe) if safe else None,
             "never_safe_after_fault": len(never_safe),
+            "hub_restarts_tracked_through": sum(bool(f.get("tracking")) for f in self.faults),
+            "hub_restarts_tripped": sum(bool(f.get("tripped_during_outage")) for f in self.faults),
             "wedged_services": self.wedged,
             "recordings": len(self.recordings),
             "recordings_consistent": sum(self.consistent(p) for p in self.recordings if p.exists()),
