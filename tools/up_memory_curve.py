@@ -48,11 +48,8 @@ def proc_figures(pid: int) -> tuple[str, int, float] | None:
             argv = fh.read().split(b"\0")
     except OSError:
         return None
-    # The services run as `python -m eha.services.<name>` (or several composed): name them by that.
-    module = next((a.decode() for a in argv if a.startswith(b"eha.services.")), "")
-    name = module.removeprefix("eha.services.") or "eha-up"
-    if b"--services" in argv:
-        name = argv[argv.index(b"--services") + 1].decode().replace(",", "+")
+    # eha up starts its services as `python -m eha.compose <name>[+<name>...]`: name them by that.
+    name = argv[argv.index(b"eha.compose") + 1].decode() if b"eha.compose" in argv[:-1] else "eha-up"
     return name, int(fields["Threads"]), int(fields["VmRSS"].split()[0]) / 1024.0
 
 
