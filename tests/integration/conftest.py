@@ -7,6 +7,7 @@ modules cannot hear each other.
 
 from __future__ import annotations
 
+import collections
 import signal
 import socket
 import subprocess
@@ -17,7 +18,9 @@ import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+import msgpack
 import pytest
 
 from eha.client import alive_services
@@ -66,11 +69,18 @@ class Rig:
     def cli_args(self) -> list[str]:
         return ["--hub", self.hub_endpoint, "--rig", self.keys.rig]
 
-    def start(self, name: str, *overrides: str, wait: bool = True, service: str | None = None) -> subprocess.Popen:
-        """Start ``service`` (default: ``name``) as ``name``, its log in ``<name>.log``."""
+    def start(self, name: str, *overrides: str, wait: bool = True, service: str | None = None,
+              nice: int = 0) -> subprocess.Popen:
+        """Start ``service`` (default: ``name``) as ``name``, its log in ``<name>.log``.
+
+        ``nice`` > 0 lowers its CPU priority (``nice -n``), for a service that only feeds
+        what a test judges: on a loaded machine the judged process then gets the CPU first.
+        """
         module = (service or name).replace("-", "_")  # service name -> package (fault-detector, io-bridge)
         args = [sys.executable, "-m", f"eha.services.{module}", "--connect", self.hub_endpoint,
                 "--rig", self.keys.rig]
+        if nice:
+            args = ["nice", "-n", str(nice), *args]
         for item in overrides:
             args += ["--set", item]
         with open(self.log_dir / f"{name}.log", "ab") as log:  # the child keeps its own descriptor
@@ -110,6 +120,9 @@ class Rig:
     def collect(self, key: str, model) -> "Collector":
         return Collector(self.session, key, model)
 
+    def recent(self, key: str, model, keep: int = 30_000) -> "Recent":
+        return Recent(self.session, key, model, keep)
+
 
 class Collector:
     """Subscribe ``key`` and keep every message.
@@ -142,6 +155,13 @@ class Collector:
                     self._items.append(msg)
             return list(self._items)
 
+    def find(self, seq: int, source: str | None = None):
+        """The message with this ``seq`` (and ``source``), newest first; AssertionError if none."""
+        for m in reversed(self.snapshot()):
+            if m.seq == seq and (source is None or m.source == source):
+                return m
+        raise AssertionError(f"no message with seq {seq} on {self._key}")
+
     def wait_for(self, predicate: Callable[[list], bool], timeout: float) -> list:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -150,6 +170,59 @@ class Collector:
                 return items
             time.sleep(0.02)
         raise TimeoutError(f"condition on {self._key} not met in {timeout} s ({len(self.snapshot())} messages)")
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class Recent:
+    """Subscribe ``key`` and keep the newest ``keep`` payloads, decoded only when a test looks one up.
+
+    For a 1 kHz stream that a test compares message by message: a :class:`Collector` keeps and
+    decodes every message, which on a loaded machine costs the test process the CPU (and the
+    GIL) that its subscriber callbacks need. A subscriber that falls behind holds up the hub's
+    blocking streams for every other subscriber, so a slow test slows the rig it watches.
+    """
+
+    def __init__(self, session, key: str, model, keep: int = 30_000) -> None:
+        self._payloads: collections.deque[bytes] = collections.deque(maxlen=keep)
+        self.decoder = Decoder()
+        self._key, self._model = key, model
+        self._sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample) -> None:
+        self._payloads.append(sample.payload.to_bytes())  # deque.append is atomic under the GIL
+
+    def newest(self):
+        """The newest valid message, or None."""
+        for payload in reversed(list(self._payloads)):
+            msg = self.decoder.decode(self._key, self._model, payload)
+            if msg is not None:
+                return msg
+        return None
+
+    def find(self, seq: int, source: str | None = None):
+        """The kept message with this ``seq`` (and ``source``), newest first; AssertionError if none."""
+        for payload in reversed(list(self._payloads)):
+            try:
+                head = msgpack.unpackb(payload)  # the seq without a validation of every message passed
+            except ValueError:  # not msgpack: the decoder counts it if it is ever the one looked for
+                head = {}
+            if isinstance(head, dict) and head.get("seq") == seq and (source is None or head.get("source") == source):
+                msg = self.decoder.decode(self._key, self._model, payload)
+                if msg is not None:
+                    return msg
+        raise AssertionError(f"no message with seq {seq} among the last {len(self._payloads)} on {self._key}")
+
+    def wait_newest(self, predicate: Callable[[Any], bool], timeout: float):
+        """Wait until the newest message satisfies ``predicate``; return it."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.newest()
+            if msg is not None and predicate(msg):
+                return msg
+            time.sleep(0.05)
+        raise TimeoutError(f"condition on the newest {self._key} not met in {timeout} s (newest: {self.newest()})")
 
     def close(self) -> None:
         self._sub.undeclare()

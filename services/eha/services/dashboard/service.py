@@ -53,6 +53,8 @@ class DashboardSettings(ServiceSettings):
     status_period_s: float = Field(default=1.0, ge=0.2, le=10.0, description="status queryable poll period")
     history_s: float = Field(default=600.0, ge=10.0, le=3600.0, description="sample time kept for the charts")
     action_timeout_s: float = Field(default=3.0, gt=0, le=30.0, description="wait for an action's acknowledgement")
+    browser_timeout_s: float = Field(default=60.0, ge=5.0, le=600.0,
+                                     description="a browser that takes a frame or acknowledges it no faster is gone")
     record_dir: str = Field(default="recordings", description="directory the page proposes for a recording")
 
 
@@ -60,6 +62,7 @@ class DashboardService(Service):
     """Live web dashboard of one rig (read-only unless ``operator``)."""
 
     name = "dashboard"
+    counter_names = ("browser_timeouts",)
 
     @classmethod
     def role(cls, settings: DashboardSettings) -> str:
@@ -183,6 +186,7 @@ class DashboardService(Service):
             self.clients += 1
             cursors: dict[str, int] = {}
             period = 1.0 / self.cfg.frame_hz
+            gone_s = self.cfg.browser_timeout_s
             last_sent = 0.0
             try:
                 while not self.stop_event.is_set():
@@ -192,15 +196,20 @@ class DashboardService(Service):
                     # Nothing new: a heartbeat twice a second keeps liveliness and staleness current.
                     if frame["series"] or frame["events"] or frame["reset"] or started - last_sent >= 0.5:
                         frame["server_wall"] = time.time()
-                        await asyncio.wait_for(ws.send_text(json.dumps(frame, separators=(",", ":"))), 5.0)
+                        await asyncio.wait_for(ws.send_text(json.dumps(frame, separators=(",", ":"))), gone_s)
                         self.frames_sent += 1
                         last_sent = started
                         # One frame in flight: the page acknowledges each once it has drawn it, so a
-                        # slow page gets fewer, larger frames instead of a backlog in the socket.
-                        await asyncio.wait_for(ws.receive_text(), 5.0)
+                        # slow page gets fewer, larger frames instead of a backlog in the socket. A page
+                        # starved of CPU may take seconds: dropping it would make it start again from
+                        # the whole history, which takes longer still.
+                        await asyncio.wait_for(ws.receive_text(), gone_s)
                     await asyncio.sleep(max(0.0, period - (time.monotonic() - started)))
-            except (WebSocketDisconnect, asyncio.TimeoutError, RuntimeError):
-                pass  # the browser went away or stalled for 5 s: it reconnects and starts afresh
+            except asyncio.TimeoutError:
+                self.count("browser_timeouts")
+                log.info("a browser took no frame for %g s: its socket is closed", gone_s)
+            except (WebSocketDisconnect, RuntimeError):
+                pass  # the browser went away (a closed tab, a reload)
             finally:
                 self.clients -= 1
 

@@ -6,7 +6,7 @@ const $ = (id) => document.getElementById(id);
 const MAX_KEEP_S = 600;          // longest window; older rows are dropped
 const MAX_EVENTS_SHOWN = 200;
 // window.__dash: measurements read by the browser test and tools/bench/bench_dashboard.py
-const stats = { paints: [], frameMs: [], frames: 0, bytes: 0 };
+const stats = { paints: [], frameMs: [], frames: 0, bytes: 0, connects: 0 };
 window.__dash = stats;
 
 const COLS = {
@@ -127,10 +127,28 @@ function redraw() {
 
 let socket = null;
 let ackDue = false;
+let frameWorkMs = 0;   // time spent on the last frame: decoding and appending it, then drawing it
+let nextAckAt = 0;
+// At most this share of the page's main thread goes to frames. On a machine short of CPU a frame takes
+// longer, so the page asks for the next one later and stays responsive (to its user, and to scripts).
+const MAX_BUSY_SHARE = 0.25;
+const MAX_ACK_DELAY_MS = 500;  // the wait never makes the view staler than this beyond the frame's own time
 function loop() {
+  const t0 = performance.now();
   redraw();
+  frameWorkMs += performance.now() - t0;
   // Acknowledge the frame once it is drawn (or the view is paused): the server sends the next one only then.
-  if (ackDue && socket && socket.readyState === WebSocket.OPEN) { socket.send("drawn"); ackDue = false; }
+  if (ackDue && socket && socket.readyState === WebSocket.OPEN) {
+    if (nextAckAt === 0) {
+      nextAckAt = performance.now() + Math.min(MAX_ACK_DELAY_MS, frameWorkMs * (1 / MAX_BUSY_SHARE - 1));
+    }
+    if (performance.now() >= nextAckAt) {
+      socket.send("drawn");
+      ackDue = false;
+      nextAckAt = 0;
+      frameWorkMs = 0;
+    }
+  }
   requestAnimationFrame(loop);
 }
 
@@ -208,6 +226,7 @@ function showServices(services) {
     }
     if (row.dataset.alive !== String(v.alive)) {
       row.dataset.alive = String(v.alive);
+      row.dataset.changedWallMs = String(performance.timeOrigin + performance.now());  // read by the browser test
       row.querySelector(".alive").textContent = v.alive ? "alive" : "GONE";
       row.querySelector(".alive").className = "alive " + (v.alive ? "ok" : "bad");
     }
@@ -309,11 +328,13 @@ function connect() {
   const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
   socket = ws;
   ws.onopen = () => {
+    stats.connects += 1;
     $("conn").textContent = "live";
     $("conn").className = "badge ok";
     for (const g of Object.keys(COLS)) resetGroup(g);  // the server starts this socket from its history
   };
   ws.onmessage = (msg) => {
+    const t0 = performance.now();
     const frame = JSON.parse(msg.data);
     stats.frames += 1;
     stats.bytes += msg.data.length;
@@ -322,8 +343,12 @@ function connect() {
     for (const [g, cols] of Object.entries(frame.series)) appendSeries(g, cols);
     if (frame.events.length) addEvents(frame.events);
     dirty = true;
+    frameWorkMs += performance.now() - t0;
     // A hidden tab draws nothing (no animation frames): it acknowledges on a slow timer instead.
-    if (document.hidden) setTimeout(() => ws.readyState === WebSocket.OPEN && ws.send("hidden"), 500);
+    if (document.hidden) {
+      frameWorkMs = 0;
+      setTimeout(() => ws.readyState === WebSocket.OPEN && ws.send("hidden"), 500);
+    }
     else ackDue = true;
   };
   ws.onclose = () => {
