@@ -189,7 +189,7 @@ def test_values_change_and_agree_with_the_bus(system, page):
     # Healthy, the flow balance's DoF is 0 throughout and its leak estimate changes every 0.5 s of sample
     # time (slow on a loaded machine): both must agree here; their change is asserted in the leak test.
     seen = {"velocity": set(), "p_a": set(), "p_b": set()}
-    deadline = time.monotonic() + 30.0
+    deadline = time.monotonic() + RIG_PROGRESS_S  # the values change as fast as the rig moves
     while min(len(v) for v in seen.values()) < 2 and time.monotonic() < deadline:
         text, seq = shown(page, "val-velocity")
         assert text == f"{system['status'].find(seq).velocity:+.4f}"
