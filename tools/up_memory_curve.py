@@ -48,6 +48,8 @@ def proc_figures(pid: int) -> tuple[str, int, float] | None:
             argv = fh.read().split(b"\0")
     except OSError:
         return None
+    if "VmRSS" not in fields:  # exiting (a zombie holds no memory)
+        return None
     # eha up starts its services as `python -m eha.compose <name>[+<name>...]`: name them by that.
     name = argv[argv.index(b"eha.compose") + 1].decode() if b"eha.compose" in argv[:-1] else "eha-up"
     return name, int(fields["Threads"]), int(fields["VmRSS"].split()[0]) / 1024.0
