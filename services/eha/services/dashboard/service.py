@@ -108,7 +108,10 @@ class DashboardService(Service):
     def run(self) -> None:
         import uvicorn
 
-        server = uvicorn.Server(uvicorn.Config(self.app(), log_level="warning", lifespan="off"))
+        # The websocket's own keep-alive gives a page as long as the frame protocol does (a page
+        # starved of CPU answers pings late too); uvicorn's default would drop it after 20 s.
+        server = uvicorn.Server(uvicorn.Config(self.app(), log_level="warning", lifespan="off",
+                                               ws_ping_timeout=self.cfg.browser_timeout_s))
         web = threading.Thread(target=server.run, kwargs={"sockets": [self._socket]}, name="dashboard:web",
                                daemon=True)
         web.start()
