@@ -162,7 +162,7 @@ def on_page(page, system, condition: str, timeout_s: float = PAGE_S) -> None:
 
 
 def on_bus(system, what: str, predicate, timeout_s: float = RIG_PROGRESS_S) -> FaultStatus:
-    """Wait until a fault status on the bus satisfies ``predicate``; return it."""
+    """Wait until a fault status on the bus satisfies ``predicate``; return the newest fault status then."""
     try:
         return system["dof"].wait_for(lambda xs: any(predicate(m) for m in xs), timeout_s)[-1]
     except TimeoutError:
