@@ -72,9 +72,13 @@ class Decoder:
         except ValueError as exc:
             self.reject(key, str(exc))
             return None
+        self.accept(key)
+        return message
+
+    def accept(self, key: str) -> None:
+        """Count a message received on ``key`` (decoded here, or handed over within the process)."""
         with self._lock:
             self.received[key] += 1
-        return message
 
     def reject(self, key: str, reason: str) -> None:
         """Count and (rate-limited) log a dropped payload or sample."""

@@ -31,6 +31,7 @@ from pydantic import ValidationError
 from . import __version__
 from .codec import Decoder, decode_strict, encode
 from .hops import HopTrace
+from .intraprocess import Deliver, LocalBus, LocalInbox
 from .keys import STREAM_QOS, Keys
 from .messages import Ack, Message, Request, ServiceStatus
 from .sanity import REQUEST_PAYLOAD_LIMIT, SAMPLE_PAYLOAD_LIMIT
@@ -50,6 +51,9 @@ DOUBLE_START_CHECK_S = 0.75
 DOUBLE_START_RETRY_S = 0.05
 #: Timeout of each of those queries: a live twin that is busy may answer its status late [s].
 DOUBLE_START_QUERY_TIMEOUT_S = 0.5
+#: Messages a composed subscription holds for its worker before dropping the oldest (counted
+#: ``local_overflow:<key>``): seconds of the 1 kHz streams, far more than a healthy worker lags.
+LOCAL_INBOX_CAPACITY = 4096
 #: Exit status of a service that refused to start beside a live twin.
 ALREADY_RUNNING_EXIT = 3
 
@@ -108,6 +112,8 @@ class Service:
         # and nothing is published (the session is about to close under them).
         self._closed = False
         self.hops = HopTrace(self.loop_hops) if settings.hop_trace_dir and self.loop_hops else None
+        #: The bus of the process when composed with other services (set by ServiceHost before start).
+        self.local_bus: LocalBus | None = None
 
     # -- plumbing ------------------------------------------------------------
     def count(self, event: str, n: int = 1) -> None:
@@ -128,7 +134,13 @@ class Service:
         if self._closed:
             return
         message = self.decoder.decode(key, model, payload)
-        if message is None:
+        if message is not None:
+            self.handle(key, handler, message, hops, stamps)
+
+    def handle(self, key: str, handler: Callable[[M], None], message: M, hops: HopMarks | None = None,
+               stamps: tuple[tuple[str, int], ...] = ()) -> None:
+        """Call ``handler`` with a decoded (or intra-process) message; its errors are counted, never raised."""
+        if self._closed:
             return
         if hops is not None and self.hops is not None:
             seq = hops[2](message)
@@ -159,10 +171,14 @@ class Service:
         return True
 
     def subscribe(self, key: str, model: type[M], handler: Callable[[M], None],
-                  hops: HopMarks | None = None) -> None:
+                  hops: HopMarks | None = None, inline: bool = False) -> None:
         """Subscribe ``key``; ``handler`` receives only decoded, validated messages.
 
         With ``hops`` (and a hop trace), the arrival and the decoded message are stamped.
+        Composed with the publisher of ``key`` (:mod:`eha.intraprocess`), the handler gets the
+        publisher's message object from this subscription's worker thread, or, with ``inline``,
+        in the publisher's own thread: only for a handler that returns at once and whose locks
+        the publisher never waits for (the actuator side taking a command).
         """
 
         def on_sample(sample: Any) -> None:
@@ -171,7 +187,25 @@ class Service:
                 self.dispatch(key, model, handler, sample.payload.to_bytes(), hops,
                               ((hops[0], arrived),) if hops is not None else ())
 
-        self._declared.append(self.session.declare_subscriber(key, on_sample))
+        def handle_local(message: Any, delivered: int) -> None:
+            self.decoder.accept(key)
+            self.handle(key, handler, message, hops, ((hops[0], delivered),) if hops is not None else ())
+
+        if inline:
+            deliver = handle_local
+        else:
+            inbox = LocalInbox(LOCAL_INBOX_CAPACITY, lambda: self.count(f"local_overflow:{key}"))
+            deliver = inbox.put
+
+            def drain() -> None:
+                while not self.stop_event.is_set():
+                    for message, delivered in inbox.take(0.2):
+                        handle_local(message, delivered)
+
+        origin = self._attach_local(key, deliver)
+        if origin and not inline:
+            self.start_worker(drain, f"local:{key}")
+        self._declared.append(self.session.declare_subscriber(key, on_sample, **origin))
 
     def subscribe_latest(self, key: str, model: type[M], handler: Callable[[M], None],
                          hops: HopMarks | None = None) -> None:
@@ -185,20 +219,23 @@ class Service:
         a busy callback without bound: in one process (composition, where local
         delivery is serial) the loop then ran on samples hundreds of
         milliseconds old (``tools/bench/bench_zenoh_loop.py``, docs/architecture.md).
+        Composed with the publisher (:mod:`eha.intraprocess`), the publisher files
+        its message object in the mailbox itself.
         """
-        slot: list[tuple[bytes, int]] = []
+        slot: list[tuple[Any, int]] = []
         ready = threading.Condition()
 
-        def on_sample(sample: Any) -> None:
-            arrived = time.perf_counter_ns()
-            if self.oversize(key, sample.payload):
-                return
-            payload = sample.payload.to_bytes()
+        def file(item: Any, arrived: int) -> None:
             with ready:
                 if slot:
                     self.count(f"superseded:{key}")
-                slot[:] = [(payload, arrived)]
+                slot[:] = [(item, arrived)]
                 ready.notify()
+
+        def on_sample(sample: Any) -> None:
+            arrived = time.perf_counter_ns()
+            if not self.oversize(key, sample.payload):
+                file(sample.payload.to_bytes(), arrived)
 
         def work() -> None:
             while not self.stop_event.is_set():
@@ -207,12 +244,30 @@ class Service:
                         ready.wait(0.2)
                     if not slot:
                         continue
-                    payload, arrived = slot.pop()
+                    item, arrived = slot.pop()
                 stamps = ((hops[0], arrived), ("woken", time.perf_counter_ns())) if hops is not None else ()
-                self.dispatch(key, model, handler, payload, hops, stamps)
+                if isinstance(item, bytes):
+                    self.dispatch(key, model, handler, item, hops, stamps)
+                else:
+                    self.decoder.accept(key)
+                    self.handle(key, handler, item, hops, stamps)
 
         self.start_worker(work, f"latest:{key}")
-        self._declared.append(self.session.declare_subscriber(key, on_sample))
+        origin = self._attach_local(key, file)
+        self._declared.append(self.session.declare_subscriber(key, on_sample, **origin))
+
+    def _attach_local(self, key: str, deliver: Deliver) -> dict[str, Any]:
+        """Attach ``deliver`` to this process's bus; the Zenoh options of the subscription that goes with it.
+
+        Attached, the Zenoh subscription takes samples from other sessions only: what this
+        process publishes on ``key`` arrives once, through the bus.
+        """
+        if self.local_bus is None or any(c in key for c in "*$"):
+            return {}
+        import zenoh
+
+        self._declared.append(self.local_bus.attach(key, deliver))
+        return {"allowed_origin": zenoh.Locality.REMOTE}
 
     def start_worker(self, target: Callable[[], None], role: str) -> threading.Thread:
         """Start a daemon thread that runs ``target``; :meth:`close` sets the stop event and joins it."""
@@ -222,8 +277,11 @@ class Service:
         return thread
 
     def publish(self, key: str, message: Message) -> None:
+        """Put ``message`` on ``key``: to this process's subscribers as the object (first), then to Zenoh."""
         if self._closed:
             return
+        if self.local_bus is not None:
+            self.local_bus.deliver(key, message)
         pub = self._publishers.get(key)
         if pub is None:
             pub = self._publishers[key] = self.session.declare_publisher(key, **publisher_options(self.keys, key))
@@ -400,18 +458,26 @@ class ServiceHost:
     """Several services in one process, sharing one Zenoh session (composition).
 
     Each service is built, set up and run exactly as in a process of its own:
-    its :meth:`Service.run` gets a thread, its subscriptions their Zenoh
-    callbacks. Zenoh delivers a sample published in this session to this
-    session's subscribers locally (no socket, no copy through the hub) and to
-    every other subscriber on the network as usual, so the recorder, the
-    detector and outside tools still see every message. Local delivery runs on
-    Zenoh's threads, never inside the publisher's ``put``: a component that
-    hangs in its callback cannot stop the actuator side's own loop thread, whose
-    guard then trips on its timeout as it would across processes.
+    its :meth:`Service.run` gets a thread, its subscriptions their workers.
+    With ``intra_process`` (the default) the services share a
+    :class:`~eha.intraprocess.LocalBus`: a message one publishes reaches the
+    others' subscriptions of that key as the object, and goes to Zenoh for every
+    subscriber outside the process, so the recorder, the detector and outside
+    tools still see every message. Without it, Zenoh delivers within the session
+    (its callback threads, encoded and decoded as across processes). Either way a
+    subscriber's handler runs on a thread of its own, never inside the
+    publisher's ``publish`` (unless it asked to, :meth:`Service.subscribe`): a
+    component that hangs in its handler cannot stop the actuator side's own loop
+    thread, whose guard then trips on its timeout as it would across processes.
     """
 
-    def __init__(self, specs: list[tuple[type[Service], ServiceSettings]], session: Any) -> None:
+    def __init__(self, specs: list[tuple[type[Service], ServiceSettings]], session: Any,
+                 intra_process: bool = True) -> None:
         self.services = [cls(settings, session) for cls, settings in specs]
+        if intra_process and len(self.services) > 1:
+            bus = LocalBus()
+            for service in self.services:
+                service.local_bus = bus
         self._threads: list[threading.Thread] = []
         self.stop_event = threading.Event()
 
@@ -467,7 +533,7 @@ def _one_process_settings(specs: list[tuple[type[Service], ServiceSettings]]) ->
     """The settings that belong to the process rather than a service must agree across its services."""
     first = specs[0][1]
     for cls, settings in specs[1:]:
-        for name in ("zenoh", "realtime_priority", "cpu_affinity"):
+        for name in ("zenoh", "realtime_priority", "cpu_affinity", "intra_process"):
             if getattr(settings, name) != getattr(first, name):
                 raise ValueError(f"{name} of {cls.name} differs from that of {specs[0][0].name}: "
                                  "services in one process share one session and one scheduling")
@@ -524,7 +590,7 @@ def run_services(specs: list[tuple[type[Service], ServiceSettings]]) -> int:
                 return 3
             log.info("%s: secure as %r via %s: the hub enforces access control %s", names,
                      process.zenoh.security.user, ", ".join(process.zenoh.connect), digest)
-        host = ServiceHost(specs, session)
+        host = ServiceHost(specs, session, intra_process=process.intra_process)
 
         starting = True
 

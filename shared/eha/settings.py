@@ -39,6 +39,9 @@ class ServiceSettings(BaseSettings):
         description="SCHED_FIFO priority for the whole process (Linux; needs root or CAP_SYS_NICE)",
     )
     cpu_affinity: list[int] | None = Field(default=None, description="CPUs this process may run on")
+    intra_process: bool = Field(
+        default=True, description="services composed in one process hand each other messages as objects "
+        "(eha.intraprocess); false: through Zenoh within the session")
     hop_trace_dir: Path | None = Field(
         default=None, description="record per-hop loop timestamps and write <dir>/<instance>.npz at exit"
     )

@@ -127,7 +127,9 @@ class IoBridgeService(Service):
         except HardwareError as exc:
             log.error("%s: hardware does not start: %s", self.instance, exc)
             raise SystemExit(1) from exc
-        self.subscribe(self.keys.actuator_command, ActuatorCommand, self._on_command)
+        # inline: a composed controller hands its command over in its own thread (the handler only
+        # takes the guard's lock, never held across hardware I/O); the loop never waits on it.
+        self.subscribe(self.keys.actuator_command, ActuatorCommand, self._on_command, inline=True)
         self.command("actuator", "arm", self._cmd_arm)
         self.command("actuator", "disarm", self._cmd_disarm)
 

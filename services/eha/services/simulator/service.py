@@ -117,8 +117,10 @@ class SimulatorService(Service):
         scratch = EHAPlant(self.cfg.plant)
         scratch.step(0.0, self.dt, 0.0, False, False)
         SensorModel(self.cfg.sensors, seed=0).sample(0.0, scratch.p_a, scratch.p_b, scratch.position)
+        # inline: a composed controller hands its command over in its own thread (the handler only
+        # takes the guard's lock for microseconds); the simulator's loop never waits on it.
         self.subscribe(self.keys.actuator_command, ActuatorCommand, self._on_command,
-                       hops=("answered", "cmd_decoded", lambda cmd: cmd.reply_to))
+                       hops=("answered", "cmd_decoded", lambda cmd: cmd.reply_to), inline=True)
         self.command("sim", "fault", self._cmd_fault)
         self.command("sim", "load", self._cmd_load)
         self.command("sim", "reset", self._cmd_reset)
