@@ -3,9 +3,9 @@
 Starts a hub here, the simulator (lock-step), the controller and the denoiser
 as processes, runs the ``step-0.05`` profile, waits ``--seconds`` and prints
 each service's ``sequence_gaps`` (and the denoiser's ``samples``, ``published``,
-``queue_overflow``, ``restarts``) from its status. A sequence gap at the
-controller or the denoiser is a raw sample that Zenoh did not deliver to it
-(the denoiser's own queue overflows are counted separately). Prints the
+``restarts``) from its status. A sequence gap at the controller or the
+denoiser is a raw sample that did not reach it (Zenoh did not deliver it, or
+the denoiser's ring was full and dropped it). Prints the
 machine's load average before and after (the losses depend on it).
 
 Usage::
@@ -54,7 +54,7 @@ def run_once(seconds: float) -> dict[str, dict[str, int]]:
         if not ack.ok:
             raise RuntimeError(ack.message)
         time.sleep(seconds)
-        wanted = ("sequence_gaps", "samples", "published", "queue_overflow", "restarts")
+        wanted = ("sequence_gaps", "samples", "published", "restarts")
         return {st.instance: {k: st.counters.get(k, 0) for k in wanted if k in st.counters or k == "sequence_gaps"}
                 for st in service_status(session, keys) if st.instance in ("controller", "denoiser")}
     finally:

@@ -5,9 +5,10 @@ one :class:`~eha.messages.DenoisedSample` per raw sample on ``sensor/denoised``,
 with the raw sample's ``source``, ``seq`` and ``t``, ``output_delay`` samples
 after it arrived (alignment: :mod:`eha.services.denoiser.pipeline`).
 
-The transport callback only queues the payload (bounded queue; a full queue
-drops the payload and counts ``queue_overflow``); a worker thread decodes,
-checks and processes whatever has queued up, as one block.
+Zenoh files the samples in a bounded ring (``queue_size``; when it is full the
+oldest waiting sample is dropped, which the stream then shows as a sequence
+gap); a worker thread wakes every ``batch_wait_s``, decodes, checks and
+processes whatever has arrived, as one block.
 
 * A payload that is not a valid ``SensorSample`` is dropped by the decoder
   (``dropped:<key>``, reason logged); a bad sample, non-finite (which fails
@@ -32,7 +33,6 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import threading
 import time
 from typing import Any
@@ -58,9 +58,9 @@ log = logging.getLogger(__name__)
 class DenoiserSettings(ServiceSettings):
     conditioning: ConditioningConfig = Field(default_factory=ConditioningConfig)
     limits: SampleLimits = Field(default_factory=SampleLimits)
-    queue_size: int = Field(default=8192, ge=16, description="raw payloads buffered for the worker")
-    batch_wait_s: float = Field(default=0.004, ge=0, le=0.1,
-                                description="wait after the first queued sample to process a block [s]")
+    queue_size: int = Field(default=8192, ge=16, description="raw samples Zenoh buffers for the worker")
+    batch_wait_s: float = Field(default=0.004, gt=0, le=0.1,
+                                description="the worker wakes this often and processes what has arrived [s]")
     log_interval_s: float = Field(default=5.0, gt=0, description="least time between two gap log lines")
 
 
@@ -76,7 +76,6 @@ class DenoiserService(Service):
     def __init__(self, settings: DenoiserSettings, session) -> None:
         super().__init__(settings, session)
         self.cfg = settings
-        self._queue: queue.Queue[bytes] = queue.Queue(maxsize=settings.queue_size)
         self._lock = threading.Lock()
         self._pipeline: ConditioningPipeline | None = None
         self._stream: tuple[str, float] | None = None  # (source, dt) of the current stream
@@ -89,36 +88,33 @@ class DenoiserService(Service):
         warm = ConditioningPipeline(self.cfg.conditioning, 1e-3)
         k = np.arange(2 * self.cfg.conditioning.hop + 1)
         warm.push(k, k * 1e-3, np.ones(k.size), np.ones(k.size), np.zeros(k.size))
-        key = self.keys.sensor_raw
+        import zenoh
 
-        def on_sample(sample: Any) -> None:
-            if self.oversize(key, sample.payload):
-                return
-            try:
-                self._queue.put_nowait(sample.payload.to_bytes())
-            except queue.Full:
-                self.count("queue_overflow")
-
-        self._declared.append(self.session.declare_subscriber(key, on_sample))
+        # A ring inside Zenoh, drained by the worker: no Python callback (and no thread wake-up) per
+        # sample, and a worker that falls behind loses the oldest samples rather than holding up
+        # Zenoh's receive path (and, through the hub, the loop that publishes them).
+        self._sub = self.session.declare_subscriber(self.keys.sensor_raw,
+                                                    zenoh.handlers.RingChannel(self.cfg.queue_size))
+        self._declared.append(self._sub)
         self.start_worker(self._work, "worker")
         self.command("denoiser", "config", self._cmd_config)
         self.subscribe(self.keys.command("denoiser", "config"), Request, self._put_config)
 
     # -- the worker -------------------------------------------------------------------
     def _work(self) -> None:
-        while not self.stop_event.is_set():
-            try:
-                payloads = [self._queue.get(timeout=0.2)]
-            except queue.Empty:
-                continue
-            if self.cfg.batch_wait_s > 0:
-                # Per-sample overhead dominates one-sample blocks: collect a few (latency vs CPU).
-                time.sleep(self.cfg.batch_wait_s)
+        # Wakes every batch_wait_s and takes what has arrived as one block: per-sample overhead
+        # dominates one-sample blocks (docs/services.md, "Cost at 1 kHz").
+        key = self.keys.sensor_raw
+        while not self.stop_event.wait(self.cfg.batch_wait_s):
+            payloads = []
             while len(payloads) < 4096:
-                try:
-                    payloads.append(self._queue.get_nowait())
-                except queue.Empty:
+                sample = self._sub.try_recv()
+                if sample is None:
                     break
+                if not self.oversize(key, sample.payload):
+                    payloads.append(sample.payload.to_bytes())
+            if not payloads:
+                continue
             try:
                 with self._lock:
                     self._process(payloads)
