@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import cached_property
 
 _SEGMENT = re.compile(r"^[A-Za-z0-9_\-]+$")
 
@@ -88,35 +89,35 @@ class Keys:
         return "/".join(("eha", self.rig, *parts))
 
     # -- data streams -------------------------------------------------------
-    @property
+    @cached_property
     def sensor_raw(self) -> str:
         return self._k("sensor", "raw")
 
-    @property
+    @cached_property
     def sensor_denoised(self) -> str:
         return self._k("sensor", "denoised")
 
-    @property
+    @cached_property
     def actuator_command(self) -> str:
         return self._k("actuator", "command")
 
-    @property
+    @cached_property
     def actuator_state(self) -> str:
         return self._k("actuator", "state")
 
-    @property
+    @cached_property
     def control_status(self) -> str:
         return self._k("control", "status")
 
-    @property
+    @cached_property
     def joystick(self) -> str:
         return self._k("operator", "joystick")
 
-    @property
+    @cached_property
     def fault_dof(self) -> str:
         return self._k("fault", "dof")
 
-    @property
+    @cached_property
     def sim_truth(self) -> str:
         return self._k("sim", "truth")
 
@@ -140,11 +141,11 @@ class Keys:
         """The key of a stream given by its suffix below ``eha/<rig>/`` (``"sensor/raw"``)."""
         return self._k(*(validate_segment(part) for part in suffix.split("/")))
 
-    @property
+    @cached_property
     def alive_all(self) -> str:
         return self._k("alive", "*")
 
-    @property
+    @cached_property
     def status_all(self) -> str:
         return self._k("status", "*")
 

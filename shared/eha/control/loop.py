@@ -246,7 +246,7 @@ class VelocityLoop:
         s = self.settings
         self.velocity = v = float(regression_step(self._buf, self._reg, float(x), float(dt)))
         latch = self.latch.step(t, dt, dof, detected, decidable)
-        jog = float(np.clip(joystick, -1.0, 1.0))
+        jog = min(max(float(joystick), -1.0), 1.0)  # scalars: np.clip costs microseconds a call
         mode = self.mode
         if mode == "reference":
             ref = float(command)
@@ -279,7 +279,7 @@ class VelocityLoop:
                 u = jog * s.u_limit
             else:
                 u = 0.0
-            u = float(np.clip(u, -s.u_limit, s.u_limit))
+            u = min(max(float(u), -s.u_limit), s.u_limit)
             self._track_pid(u, error)
             self._track_fopids(u, error, ref)
         self.sol_y, self.sol_z = valve_update(p_a - s.alpha_ab * p_b, self.sol_y, self.sol_z, s.hysteresis_pa,
