@@ -7,7 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from eha.cli.main import app
-from eha.cli.up import _run_clock, format_summary, late_commands_line
+from eha.cli.up import _run_clock, format_summary, late_commands_line, latency_line
 
 runner = CliRunner()
 
@@ -69,7 +69,7 @@ def test_analyze_warns_about_another_rate_and_keeps_the_recordings_clock(tmp_pat
 def test_late_commands_never_exceed_the_commands_received():
     # The counts of the run: 560 late, 540 accepted, the rest refused after the trip.
     line = late_commands_line({"guard_accepted": 540, "commands_rejected": 300, "late_commands": 560})
-    assert "560 of 840 received (66.7 %)" in line
+    assert "560 of 840 received (66.67 %)" in line
     assert late_commands_line({}) is None
 
 
@@ -80,3 +80,9 @@ def test_summary_prints_integers_as_integers_and_one_clock():
     assert "3.14 V" in lines[2] and "0.50 .. 2.00 MPa" in lines[3] and "53.60 s" in lines[4]
     assert _run_clock("leakage applied at t=34.532 s", 4.482) == (pytest.approx(30.05), "leakage applied")
     assert _run_clock("load 163 kg", 1.0) == (None, "load 163 kg")
+
+
+def test_the_latency_line_gives_the_actuator_sides_percentiles_or_nothing():
+    counters = {"latency_n": 89000, "latency_p50_us": 182, "latency_p99_us": 512, "latency_p999_us": 977}
+    assert latency_line(counters).endswith("p50 182 us, p99 512 us, p99.9 977 us (wall clock, 89000 commands)")
+    assert latency_line({}) is None and latency_line({"latency_n": 0}) is None

@@ -348,7 +348,15 @@ def late_commands_line(counters: dict[str, int]) -> str | None:
     if not received:
         return None
     late = counters.get("late_commands", 0)
-    return f"{'late commands':22s} {late} of {received} received ({100.0 * late / received:.1f} %)"
+    return f"{'late commands':22s} {late} of {received} received ({100.0 * late / received:.2f} %)"
+
+
+def latency_line(counters: dict[str, int]) -> str | None:
+    """The actuator side's sample published -> command received percentiles; None without any."""
+    if not counters.get("latency_n"):
+        return None
+    return (f"{'sample -> command':22s} p50 {counters['latency_p50_us']} us, p99 {counters['latency_p99_us']} us, "
+            f"p99.9 {counters['latency_p999_us']} us (wall clock, {counters['latency_n']} commands)")
 
 
 def _run_clock(message: str, t0: float) -> tuple[float | None, str]:
@@ -622,8 +630,11 @@ def up(
     finally:
         _finish_stopping()
         sim_counters: dict[str, int] = {}
+        gaps: dict[str, int] = {}
         try:
             for st in service_status(hub, tgt.keys, timeout=0.5):
+                if "sequence_gaps" in st.counters:
+                    gaps[st.instance] = st.counters["sequence_gaps"]
                 if st.service == "simulator":
                     sim_counters = st.counters
                 elif st.service == "recorder" and recorder is not None:
@@ -663,9 +674,14 @@ def up(
     steps = sim_counters.get("armed_steps", 0)
     if behind and steps:
         # Said apart: in these periods the simulator itself, not the controller, missed the deadline.
-        typer.echo(f"  sim_behind     {behind} of {steps} periods ({100.0 * behind / steps:.3f} %): the "
-                   f"simulator fell behind real time itself; "
+        typer.echo(f"  {'simulator behind':22s} {behind} of {steps} periods ({100.0 * behind / steps:.2f} %): it "
+                   f"fell behind real time itself; "
                    f"{sim_counters.get('late_commands_simulator_behind', 0)} commands missed those deadlines")
+    latency = latency_line(sim_counters)
+    if latency:
+        typer.echo(f"  {latency}")
+    if gaps:
+        typer.echo(f"  {'sequence gaps':22s} " + ", ".join(f"{name} {n}" for name, n in sorted(gaps.items())))
     if run_wall_s is not None and math.isfinite(summary.get("duration_s", math.nan)):
         # Paced timing stretches simulated time on a busy machine instead of stepping without a command.
         typer.echo(f"  wall time              {run_wall_s:.2f} s for {summary['duration_s']:.2f} s simulated "

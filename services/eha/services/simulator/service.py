@@ -100,7 +100,9 @@ class SimulatorService(Service):
         self._t = 0.0
         self._seq = 0
         self._last_reply_to = -1
-        self._published_at = 0.0
+        # When each sample of the last few seconds was published (ring by seq): the latency of
+        # a command is taken against its own sample, a late one included.
+        self._published_at = np.zeros(4096)
         self.latency = LatencyStats()
         self._guard_epoch = 0
         self._arm_seq = -1
@@ -134,8 +136,10 @@ class SimulatorService(Service):
                 # Not the armer's: no latency, lateness or watchdog credit (counted by the guard).
                 self.count("commands_rejected")
                 return
-            if cmd.reply_to is not None and cmd.reply_to == self._seq and self._published_at > 0.0:
-                self.latency.add(received - self._published_at)
+            if cmd.reply_to is not None and 0 <= self._seq - cmd.reply_to < self._published_at.size:
+                published = self._published_at[cmd.reply_to % self._published_at.size]
+                if published > 0.0:
+                    self.latency.add(received - published)
             if cmd.reply_to is not None and cmd.reply_to < self._seq and self.guard.armed:
                 # Its sample's step has been taken (the previous command was held): late.
                 if self._behind[cmd.reply_to % self._behind.size]:
@@ -260,7 +264,7 @@ class SimulatorService(Service):
                 sample = self._sample()
                 truth = self._truth() if self._seq % self.cfg.truth_every == 0 else None
             with self._lock:
-                self._published_at = time.perf_counter()
+                self._published_at[sample.seq % self._published_at.size] = time.perf_counter()
             self.publish(self.keys.sensor_raw, sample)
             if hops is not None:
                 hops.mark("published", sample.seq)
