@@ -7,7 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from eha.cli.main import app
-from eha.cli.up import _run_clock, format_summary, late_commands_line, latency_line
+from eha.cli.up import _run_clock, format_summary, late_commands_line, latency_line, missed_periods_line
 
 runner = CliRunner()
 
@@ -86,3 +86,9 @@ def test_the_latency_line_gives_the_actuator_sides_percentiles_or_nothing():
     counters = {"latency_n": 89000, "latency_p50_us": 182, "latency_p99_us": 512, "latency_p999_us": 977}
     assert latency_line(counters).endswith("p50 182 us, p99 512 us, p99.9 977 us (wall clock, 89000 commands)")
     assert latency_line({}) is None and latency_line({"latency_n": 0}) is None
+
+
+def test_periods_stepped_without_their_command_count_the_unanswered_samples_too():
+    line = missed_periods_line({"armed_steps": 90000, "steps_without_command": 256, "late_commands": 24})
+    assert "256 of 90000 (0.28 %)" in line
+    assert missed_periods_line({}) is None

@@ -12,15 +12,19 @@ simulator and the controller join on ``seq`` into one breakdown
 The hops of one period, in order (``LOOP_HOPS``)::
 
     built        the actuator side has the sample in hand (before the message is built)
-    published    its put() returned
-    received     the controller's transport callback got the payload
+    published    the SensorSample is built and handed to publish()
+    received     the controller got it: its transport callback (the payload), or, composed,
+                 the intra-process hand-off (the object; eha.intraprocess)
     woken        the controller's loop thread took it from the mailbox
-    decoded      the payload is a validated SensorSample
+    decoded      the payload is a validated SensorSample (composed: nothing to decode)
     computed     the loop step returned
-    commanded    the command's put() returned
-    answered     the actuator side's transport callback got the command
+    commanded    the ActuatorCommand is built and handed to publish()
+    answered     the actuator side got it (transport callback, or the hand-off)
     cmd_decoded  the command is a validated ActuatorCommand
     applied      the step that uses it began (the period's deadline)
+
+``published`` and ``commanded`` are stamped before the message leaves: composed,
+it reaches the other service before its Zenoh put (for the observers) is done.
 """
 
 from __future__ import annotations

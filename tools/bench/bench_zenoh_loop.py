@@ -15,11 +15,14 @@ In one run, on the same machine load:
    The profile runs once with ``hop_trace_dir`` set, so both services stamp every
    hop of every period (:mod:`eha.hops`); the stamps are joined on ``seq``.
 
-Printed per layout: percentiles of every hop (sample built -> published ->
-received by the controller -> decoded -> computed -> command published ->
-received by the actuator side -> decoded -> applied at the next deadline), the
+Printed per layout: percentiles of every hop (sample built -> handed to
+publish -> received by the controller -> decoded -> computed -> command handed
+to publish -> received by the actuator side -> decoded -> applied at the next
+deadline; composed, "received" is the intra-process hand-off), the
 sensor->command total and its ratio to the ping-pong round trip of the same run;
-the late-command fraction (commands that arrived after their sample's step);
+the late-command fraction (commands that arrived after their sample's step) and
+the periods stepped without their own command (late, or the sample never
+answered because a newer one superseded it);
 the tracking RMSE against the same loop in-process (:func:`eha.sim.run_closed_loop`,
 same kernels, rate, seed and estimator window).
 
@@ -193,6 +196,9 @@ def run_loop(hub, endpoint: str, rig: str, compose: str, rate: float, profile: s
         "breakdown": hop_breakdown(table, QUANTILES),
         "overruns": counters.get("overruns", 0),
         "behind": counters.get("behind_real_time", 0),
+        # Late commands plus samples never answered (a newer one superseded them): periods the
+        # plant was stepped without its own command.
+        "missed_fraction": counters.get("steps_without_command", 0) / max(counters.get("armed_steps", 0), 1),
         "note": note,
     }
 
@@ -250,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
                     z = run_loop(hub, endpoint, rig, compose, rate, args.profile, window, args.seed, args.pin,
                                  args.rt, Path(tmp))
                 print(f"\n-- compose={compose}: {z['commands']} commands, late {100 * z['late_fraction']:.3f} % "
-                      f"(stamps: {100 * z['late_by_stamps']:.3f} %), overruns {z['overruns']}, "
+                      f"(stamps: {100 * z['late_by_stamps']:.3f} %), stepped without their command "
+                      f"{100 * z['missed_fraction']:.3f} %, overruns {z['overruns']}, "
                       f"RMSE {z['rmse']:.5f} vs in-process {rmse_in:.5f} (ratio {z['rmse'] / rmse_in:.4f}); "
                       f"simulator behind real time in {z['behind']} periods")
                 if z["note"]:

@@ -351,6 +351,21 @@ def late_commands_line(counters: dict[str, int]) -> str | None:
     return f"{'late commands':22s} {late} of {received} received ({100.0 * late / received:.2f} %)"
 
 
+def missed_periods_line(counters: dict[str, int]) -> str | None:
+    """``missed periods S of N (p %): ...``: periods stepped without their command, late or never answered.
+
+    A sample the controller never answered (superseded by a newer one while it was
+    busy) costs the plant its command just as a late answer does, but is no late
+    command: this is the figure that counts both.
+    """
+    steps = counters.get("armed_steps", 0)
+    if not steps:
+        return None
+    missed = counters.get("steps_without_command", 0)
+    return (f"{'missed periods':22s} {missed} of {steps} ({100.0 * missed / steps:.2f} %): stepped without their "
+            f"command (late, or the sample never answered)")
+
+
 def latency_line(counters: dict[str, int]) -> str | None:
     """The actuator side's sample published -> command received percentiles; None without any."""
     if not counters.get("latency_n"):
@@ -670,6 +685,9 @@ def up(
     late_line = late_commands_line(sim_counters)
     if late_line:
         typer.echo(f"  {late_line}")
+    missed = missed_periods_line(sim_counters)
+    if missed:
+        typer.echo(f"  {missed}")
     behind = sim_counters.get("behind_real_time", 0)
     steps = sim_counters.get("armed_steps", 0)
     if behind and steps:
@@ -681,7 +699,10 @@ def up(
     if latency:
         typer.echo(f"  {latency}")
     if gaps:
-        typer.echo(f"  {'sequence gaps':22s} " + ", ".join(f"{name} {n}" for name, n in sorted(gaps.items())))
+        # The controller acts on the newest sample: its gaps are samples a newer one superseded.
+        typer.echo(f"  {'sequence gaps':22s} " + ", ".join(
+            f"{name} {n}" + (" (superseded samples)" if name == "controller" else "")
+            for name, n in sorted(gaps.items())))
     if run_wall_s is not None and math.isfinite(summary.get("duration_s", math.nan)):
         # Paced timing stretches simulated time on a busy machine instead of stepping without a command.
         typer.echo(f"  wall time              {run_wall_s:.2f} s for {summary['duration_s']:.2f} s simulated "

@@ -327,11 +327,11 @@ class ControllerService(Service):
             if engaged and not done:
                 self._held = (msg.t, u, y, z)
         if engaged:
-            self.publish(self.keys.actuator_command, ActuatorCommand(
-                source=self.instance, seq=seq, t=msg.t, u=u, sol_y=y, sol_z=z, reply_to=msg.seq,
-                nonce=self._nonce))
+            command = ActuatorCommand(source=self.instance, seq=seq, t=msg.t, u=u, sol_y=y, sol_z=z,
+                                      reply_to=msg.seq, nonce=self._nonce)
             if self.hops is not None:
                 self.hops.mark("commanded", msg.seq)
+            self.publish(self.keys.actuator_command, command)
         if engaged or seq % self.cfg.status_every == 0:
             self.publish(self.keys.control_status, ControlStatus(
                 source=self.instance, seq=seq, t=msg.t, mode=mode, profile=self.profile_name,

@@ -72,6 +72,7 @@ class DenoiserService(Service):
     """Streaming wavelet denoiser of the pressures, with velocity, acceleration and jerk of the rod."""
 
     name = "denoiser"
+    counter_names = ("samples", "published", "sequence_gaps", "restarts")
 
     def __init__(self, settings: DenoiserSettings, session) -> None:
         super().__init__(settings, session)

@@ -265,9 +265,9 @@ class SimulatorService(Service):
                 truth = self._truth() if self._seq % self.cfg.truth_every == 0 else None
             with self._lock:
                 self._published_at[sample.seq % self._published_at.size] = time.perf_counter()
-            self.publish(self.keys.sensor_raw, sample)
             if hops is not None:
                 hops.mark("published", sample.seq)
+            self.publish(self.keys.sensor_raw, sample)
             if truth is not None:
                 self.publish(self.keys.sim_truth, truth)
             k = sample.seq
