@@ -75,6 +75,9 @@ def test_deploy_files_are_valid_for_every_service_that_reads_them():
     assert bridge.hardware == "pi" and bridge.zenoh.rig == "bench"
     sim = load_settings(SimulatorSettings, pi, service="simulator")  # the bridge's table is not its business
     assert sim.zenoh.rig == "bench"
+    from eha.settings import process_services
+
+    assert process_services(pi) == ["io-bridge", "controller"]  # the loop stays on the Pi, in one process
 
 
 def test_service_sections_apply_to_their_service_only(tmp_path):
