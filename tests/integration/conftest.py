@@ -73,12 +73,18 @@ class Rig:
               nice: int = 0) -> subprocess.Popen:
         """Start ``service`` (default: ``name``) as ``name``, its log in ``<name>.log``.
 
-        ``nice`` > 0 lowers its CPU priority (``nice -n``), for a service that only feeds
-        what a test judges: on a loaded machine the judged process then gets the CPU first.
+        A ``name`` like ``simulator+controller`` composes the services in one process
+        (``eha.compose``, as ``eha up`` runs its fast loop); give their settings scoped,
+        ``simulator:timing=lockstep``. ``nice`` > 0 lowers its CPU priority (``nice -n``),
+        for a service that only feeds what a test judges: on a loaded machine the judged
+        process then gets the CPU first.
         """
-        module = (service or name).replace("-", "_")  # service name -> package (fault-detector, io-bridge)
-        args = [sys.executable, "-m", f"eha.services.{module}", "--connect", self.hub_endpoint,
-                "--rig", self.keys.rig]
+        if "+" in name:
+            args = [sys.executable, "-m", "eha.compose", name]
+        else:
+            module = (service or name).replace("-", "_")  # service name -> package (fault-detector, io-bridge)
+            args = [sys.executable, "-m", f"eha.services.{module}"]
+        args += ["--connect", self.hub_endpoint, "--rig", self.keys.rig]
         if nice:
             args = ["nice", "-n", str(nice), *args]
         for item in overrides:
@@ -87,7 +93,8 @@ class Rig:
             proc = spawn(args, stdout=log)  # dies with this test process, however it ends
         self.procs[name] = proc
         if wait:
-            self.wait_alive(name, proc)
+            for part in name.split("+"):
+                self.wait_alive(part, proc, log=name)
         return proc
 
     def start_together(self, *specs: tuple[str, ...]) -> None:
@@ -98,13 +105,16 @@ class Rig:
         for name, *overrides in specs:
             self.start(name, *overrides, wait=False)
         for name, *_ in specs:
-            self.wait_alive(name, self.procs[name])
+            for part in name.split("+"):
+                self.wait_alive(part, self.procs[name], log=name)
 
-    def wait_alive(self, name: str, proc: subprocess.Popen | None = None, timeout: float = 300.0) -> None:
+    def wait_alive(self, name: str, proc: subprocess.Popen | None = None, timeout: float = 300.0,
+                   log: str | None = None) -> None:
+        """Wait until service ``name`` is alive; ``log``: its process's log name if not ``name``."""
         deadline = time.monotonic() + timeout
         while name not in alive_services(self.session, self.keys, timeout=0.3):
             if proc is not None and proc.poll() is not None:
-                raise RuntimeError(f"{name} exited: {(self.log_dir / f'{name}.log').read_text()[-2000:]}")
+                raise RuntimeError(f"{name} exited: {(self.log_dir / f'{log or name}.log').read_text()[-2000:]}")
             if time.monotonic() > deadline:
                 raise TimeoutError(f"{name} not alive after {timeout} s")
             time.sleep(0.1)

@@ -18,8 +18,9 @@ KP, KI, DT = 4.0, 80.0, 1e-3  # controller defaults: eq-34 PID at the simulator'
 
 @pytest.fixture(scope="module")
 def loop(rig):
-    rig.start_together(("simulator", "timing=lockstep", "seed=5", "plant.m_load=163", "lockstep_timeout_s=10"),
-                       ("controller", "loop.latch_hold_s=0.5"))
+    # Composed as eha up runs them (the fast loop): a lock-step period costs a hand-off, not a round trip.
+    rig.start("simulator+controller", "simulator:timing=lockstep", "simulator:seed=5", "simulator:plant.m_load=163",
+              "simulator:lockstep_timeout_s=10", "controller:loop.latch_hold_s=0.5")
     return rig
 
 

@@ -99,13 +99,15 @@ def system(rig, readonly, tmp_path_factory):
     # A lock-step rig takes all the CPU it is given; what is judged here is the dashboard and the
     # page, so the rig yields to them (and to Chromium) on a loaded machine: it runs slower, which
     # the waits on the bus allow for.
-    rig.start("simulator", "timing=lockstep", "seed=5", "lockstep_timeout_s=10", wait=False, nice=RIG_NICE)
-    rig.start("controller", "loop.latch_hold_s=3.0", wait=False, nice=RIG_NICE)
+    # Simulator and controller composed, as eha up runs them (a lock-step period costs a hand-off).
+    rig.start("simulator+controller", "simulator:timing=lockstep", "simulator:seed=5", "simulator:lockstep_timeout_s=10",
+              "controller:loop.latch_hold_s=3.0", wait=False, nice=RIG_NICE)
     rig.start("fault-detector", "method=flow_balance", "batch_s=0.01", wait=False, nice=RIG_NICE)
     rig.start("recorder", wait=False, nice=RIG_NICE)
     operator = start_dashboard(rig, "dash-op", operator=True)
-    for name in ("simulator", "controller", "fault-detector", "recorder"):
-        rig.wait_alive(name, rig.procs[name])
+    for name, proc in (("simulator", "simulator+controller"), ("controller", "simulator+controller"),
+                       ("fault-detector", "fault-detector"), ("recorder", "recorder")):
+        rig.wait_alive(name, rig.procs[proc], log=proc)
     # The 1 kHz streams are kept as rings and looked up by seq: keeping and decoding all of them would
     # slow this process, and with it the hub's blocking streams, on a loaded machine.
     status = rig.recent(rig.keys.control_status, ControlStatus)

@@ -179,7 +179,8 @@ def test_flow_balance_detects_a_leak_injected_into_the_closed_loop(det):
     rig = det
     if "fault-detector" in rig.procs:
         rig.stop("fault-detector")
-    rig.start_together(("simulator", "timing=lockstep", "seed=4", "lockstep_timeout_s=10"), ("controller",))
+    # Composed as eha up runs them (the fast loop): a lock-step period costs a hand-off, not a round trip.
+    rig.start("simulator+controller", "simulator:timing=lockstep", "simulator:seed=4", "simulator:lockstep_timeout_s=10")
     # Recording starts before the detector: the batch comparison needs what it saw from its start.
     raw = rig.collect(rig.keys.sensor_raw, SensorSample)
     cmds = rig.collect(rig.keys.actuator_command, ActuatorCommand)

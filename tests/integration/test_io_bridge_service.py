@@ -29,7 +29,7 @@ def start_bridge(rig, *overrides: str) -> subprocess.Popen:
 
 def stop_leftovers(rig) -> None:
     """A failed test may have left its processes: two bridges on one rig would mix their streams."""
-    for name in (NAME, "controller"):
+    for name in (NAME, "controller", f"{NAME}+controller"):
         if name in rig.procs:
             rig.stop(name)
 
@@ -194,4 +194,27 @@ def test_the_controller_closes_the_loop_through_the_bridge(rig):
         status.close()
         rig.stop("controller")
         rc = rig.stop(NAME)
+    assert rc == 0
+
+
+def test_the_pi_layout_bridge_and_controller_in_one_process_close_the_loop(rig):
+    """deploy/pi.toml's fast loop: io-bridge+controller composed, the default 50 ms watchdog."""
+    from eha.messages import ControlStatus
+
+    stop_leftovers(rig)
+    composed = f"{NAME}+controller"
+    rig.start(composed, "io-bridge:rate_hz=100", "io-bridge:fake.plant.m_load=163")
+    status = rig.collect(rig.keys.control_status, ControlStatus)
+    try:
+        assert request(rig.session, rig.keys.command("control", "run"), {"profile": "step-0.05"}).ok
+        items = status.wait_for(lambda xs: any(x.done for x in xs), 20.0)
+        final = next(x for x in items if x.done)
+        assert final.note == ""  # ended by the profile, not by a guard trip
+        run = [x for x in items if x.mode != "idle" and x.reference > 0.04]
+        assert run and max(x.velocity for x in run) > 0.03
+        c = counters(rig)
+        assert c["guard_accepted"] > 300 and c.get("guard_trips", 0) == 0
+    finally:
+        status.close()
+        rc = rig.stop(composed)
     assert rc == 0

@@ -20,7 +20,9 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def bench(rig):
-    rig.start_together(("simulator", "timing=lockstep", "seed=5", "lockstep_timeout_s=10"), ("denoiser",), ("controller",), ("recorder",))
+    # Composed as eha up runs them (the fast loop): a lock-step period costs a hand-off, not a round trip.
+    rig.start_together(("simulator+controller", "simulator:timing=lockstep", "simulator:seed=5",
+                        "simulator:lockstep_timeout_s=10"), ("denoiser",), ("recorder",))
     return rig
 
 

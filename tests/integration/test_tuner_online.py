@@ -28,8 +28,8 @@ OUT_AND_BACK = ("time,velocity\n0,0\n0.5,0\n0.501,0.05\n1.5,0.05\n1.501,0\n2,0\n
 
 @pytest.fixture(scope="module")
 def loop(rig, tmp_path_factory):
-    rig.start("simulator", "timing=lockstep", "seed=3", "lockstep_timeout_s=10")
-    rig.start("controller")
+    # Composed as eha up runs them (the fast loop): a lock-step period costs a hand-off, not a round trip.
+    rig.start("simulator+controller", "simulator:timing=lockstep", "simulator:seed=3", "simulator:lockstep_timeout_s=10")
     path = tmp_path_factory.mktemp("profile") / "out-and-back.csv"
     path.write_text(OUT_AND_BACK)
     rig.profile = str(path)
