@@ -12,18 +12,35 @@ settings.register_profile(
 settings.load_profile("ci")
 
 
+#: Integration modules whose loops run in lock-step (simulated time): load from elsewhere slows
+#: them but does not change what they judge. They form a second group, so that they run on the
+#: worker that has finished the in-process tests while the other runs the real-time ones; as
+#: one group the integration tests were the suite's critical path (7 min 19 s idle on one worker,
+#: the other idle after about 1.5 min).
+LOCKSTEP_MODULES = frozenset(f"tests/integration/{m}.py" for m in (
+    "test_dashboard_browser", "test_fault_detector_service", "test_replay", "test_recorder_service",
+    "test_controller_modes", "test_tuner_online"))
+
+
 @pytest.hookimpl(tryfirst=True)  # before -m selects by marker
 def pytest_collection_modifyitems(config, items):
-    """Tests that start services run one after another; the numerical tests beside them, a module at a time.
+    """Tests that start services run in two queues; the numerical tests beside them, a module at a time.
 
-    With pytest-xdist (``-n 2 --dist loadgroup``, the default addopts) all tests that start
-    service processes share one worker, so they never compete with each other for the
-    machine's cores and ports, while the other worker runs the in-process tests module by module
-    (a module's fixtures are built once).
+    With pytest-xdist (``-n 2 --dist loadgroup``, the default addopts) the tests that start
+    service processes share two groups: the lock-step modules (:data:`LOCKSTEP_MODULES`)
+    one, every other integration test (real-time loops, timing bounds) the other, each run
+    one test after another on one worker, so no more than two loops ever compete for the
+    machine's cores. The in-process tests run module by module beside them (a module's
+    fixtures are built once).
     """
     for item in items:
         path = item.nodeid.split("::", 1)[0]
         if path.startswith(("tests/integration/", "tests/chaos/")):
             item.add_marker(pytest.mark.integration)
-        group = "integration" if item.get_closest_marker("integration") else path
+        if path in LOCKSTEP_MODULES:
+            group = "integration-lockstep"
+        elif item.get_closest_marker("integration"):
+            group = "integration"
+        else:
+            group = path
         item.add_marker(pytest.mark.xdist_group(group))
