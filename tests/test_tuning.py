@@ -316,3 +316,50 @@ def test_online_refuses_a_profile_that_drifts_and_a_trial_lease_is_sent():
 def test_trial_gains_without_an_owner_are_refused():
     with pytest.raises(ValueError, match="owner"):
         OnlineObjective(FakeLink(None), RETURNING, FAST.model_copy(update={"trial_gains": True}))
+
+
+def _first(tr: LoopTraces, n: int) -> LoopTraces:
+    return LoopTraces(**{k: (v[:n] if isinstance(v, np.ndarray) else v) for k, v in tr.__dict__.items()})
+
+
+class TrickleLink(FakeLink):
+    """A slow lock-step rig: the run's statuses keep coming, one per poll."""
+
+    def statuses(self, since):
+        return self.items[since:since + 1]
+
+
+class SilentLink(FakeLink):
+    """A controller that acknowledges the run and then falls silent."""
+
+    def command(self, domain, verb, args=None):
+        ack = super().command(domain, verb, args)
+        if verb == "run":
+            del self.items[len(self.items) - self.tr.reference.size - 2:]
+        return ack
+
+
+class RunawayLink(FakeLink):
+    """A controller that announces a 0.05 s run and goes on engaged past it, never done."""
+
+    def command(self, domain, verb, args=None):
+        ack = super().command(domain, verb, args)
+        if verb == "run":
+            del self.items[-2]  # the done status
+            ack = ack.model_copy(update={"state": {"duration_s": 0.05}})
+        return ack
+
+
+def test_a_run_is_given_up_only_when_the_controller_falls_silent_or_overruns_its_own_time():
+    from eha.tuning.online import ExperimentAborted
+
+    tr = _first(simulate(RETURNING, preset("healthy")), 200)  # 0.2 s of the run
+    patient = FAST.model_copy(update={"run_timeout_s": 0.02, "poll_s": 0.002})
+    # 200 statuses at one per 2 ms poll take over 0.4 s, twice the run's time plus the timeout:
+    # a fixed wall-clock deadline gave up such a run; it is scored like the offline one.
+    of = OnlineObjective(TrickleLink(tr), RETURNING, patient)(vector_from_params(preset("healthy")))
+    assert of == pytest.approx(score_run(tr, RETURNING.weights, RETURNING.limits).of, rel=1e-12)
+    with pytest.raises(ExperimentAborted, match="no control status"):
+        OnlineObjective(SilentLink(tr), RETURNING, patient).experiment(preset("healthy"))
+    with pytest.raises(ExperimentAborted, match="of its own time"):
+        OnlineObjective(RunawayLink(tr), RETURNING, patient).experiment(preset("healthy"))

@@ -58,7 +58,8 @@ class OnlineSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     command_timeout_s: float = Field(5.0, gt=0.0, description="wait for a command acknowledgement")
-    run_timeout_s: float = Field(30.0, gt=0.0, description="wait beyond the profile duration for its end")
+    run_timeout_s: float = Field(30.0, gt=0.0, description="a run is given up after this long without a new "
+                                 "status (wall clock), or this far beyond the profile's duration (its own clock)")
     settle_s: float = Field(0.2, ge=0.0, description="pause between experiments")
     trial_gains: bool = Field(True, description="push candidates as controller-side trials with a lease "
                               "(reverted by the controller if the tuner dies); false: plain gain changes")
@@ -232,7 +233,11 @@ class OnlineObjective:
         self.running = True
         duration = float(ack.state.get("duration_s", self.duration))
         n_expected = max(1, int(round(duration * self.config.rate_hz)))
-        deadline = time.monotonic() + duration + self.settings.run_timeout_s
+        # Given up when the controller falls silent, or runs on past the profile in its own time: a
+        # fixed wall-clock deadline failed a lock-step run on a busy machine that was only slow
+        # (its statuses kept coming).
+        patience = self.settings.run_timeout_s
+        silent_since = time.monotonic()
         run: list[ControlStatus] = []
         checked = start
         try:
@@ -254,8 +259,13 @@ class OnlineObjective:
                 if any(s.done for s in new):
                     self.running = False  # ended by itself: nothing to stop
                     break
-                if time.monotonic() > deadline:
-                    raise ExperimentAborted(f"run did not end within {duration + self.settings.run_timeout_s:g} s")
+                now = time.monotonic()
+                if new:
+                    silent_since = now
+                elif now - silent_since > patience + (duration if not run else 0.0):
+                    raise ExperimentAborted(f"no control status for {now - silent_since:.0f} s: the run did not end")
+                if run and run[-1].t - run[0].t > duration + patience:
+                    raise ExperimentAborted(f"run did not end within {duration + patience:g} s of its own time")
         finally:
             if self.running:
                 self.running = False
