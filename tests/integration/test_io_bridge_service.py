@@ -174,12 +174,22 @@ def test_an_i2c_error_trips_and_refuses_arming_until_readings_return(rig):
 
 def test_the_controller_closes_the_loop_through_the_bridge(rig):
     """The same contract as the simulator: the controller runs a profile against the fake-plant bridge."""
-    from eha.messages import ControlStatus
-
     # A 0.2 s watchdog: on this shared 2-core machine the controller process stalls past
     # the default 50 ms now and then (the trip itself is tested above).
     start_bridge(rig, "rate_hz=100", "fake.plant.m_load=163", "guard.timeout_s=0.2")
     rig.start("controller")
+    try:
+        step_follows_through_the_bridge(rig)
+    finally:
+        rig.stop("controller")
+        rc = rig.stop(NAME)
+    assert rc == 0
+
+
+def step_follows_through_the_bridge(rig) -> None:
+    """Run step-0.05 through the bridge: it ends by itself, the rod follows, the guard never trips."""
+    from eha.messages import ControlStatus
+
     status = rig.collect(rig.keys.control_status, ControlStatus)
     try:
         assert request(rig.session, rig.keys.command("control", "run"), {"profile": "step-0.05"}).ok
@@ -192,29 +202,15 @@ def test_the_controller_closes_the_loop_through_the_bridge(rig):
         assert c["guard_accepted"] > 300 and c.get("guard_trips", 0) == 0
     finally:
         status.close()
-        rig.stop("controller")
-        rc = rig.stop(NAME)
-    assert rc == 0
 
 
 def test_the_pi_layout_bridge_and_controller_in_one_process_close_the_loop(rig):
     """deploy/pi.toml's fast loop: io-bridge+controller composed, the default 50 ms watchdog."""
-    from eha.messages import ControlStatus
-
     stop_leftovers(rig)
     composed = f"{NAME}+controller"
     rig.start(composed, "io-bridge:rate_hz=100", "io-bridge:fake.plant.m_load=163")
-    status = rig.collect(rig.keys.control_status, ControlStatus)
     try:
-        assert request(rig.session, rig.keys.command("control", "run"), {"profile": "step-0.05"}).ok
-        items = status.wait_for(lambda xs: any(x.done for x in xs), 20.0)
-        final = next(x for x in items if x.done)
-        assert final.note == ""  # ended by the profile, not by a guard trip
-        run = [x for x in items if x.mode != "idle" and x.reference > 0.04]
-        assert run and max(x.velocity for x in run) > 0.03
-        c = counters(rig)
-        assert c["guard_accepted"] > 300 and c.get("guard_trips", 0) == 0
+        step_follows_through_the_bridge(rig)
     finally:
-        status.close()
         rc = rig.stop(composed)
     assert rc == 0
