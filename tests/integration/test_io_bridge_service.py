@@ -55,7 +55,8 @@ class Responder:
 
     def close(self) -> None:
         self._sub.undeclare()
-        self._pub.undeclare()
+        with self._lock:  # a callback may still be putting: undeclaring under it raised "Already borrowed"
+            self._pub.undeclare()
 
 
 def counters(rig) -> dict[str, int]:
