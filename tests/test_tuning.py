@@ -350,6 +350,24 @@ class RunawayLink(FakeLink):
         return ack
 
 
+class LostDoneLink(FakeLink):
+    """The run's done status never arrives (a dropped sample); the idle ones after it do."""
+
+    def command(self, domain, verb, args=None):
+        ack = super().command(domain, verb, args)
+        if verb == "run":
+            del self.items[-2]
+            self.items[-1] = self.status(self.tr.reference.size, "idle", 0.0, 0.0)
+        return ack
+
+
+def test_a_run_whose_done_status_was_lost_ends_at_the_next_idle_status():
+    tr = _first(simulate(RETURNING, preset("healthy")), 200)
+    patient = FAST.model_copy(update={"run_timeout_s": 0.02})
+    of = OnlineObjective(LostDoneLink(tr), RETURNING, patient)(vector_from_params(preset("healthy")))
+    assert of == pytest.approx(score_run(tr, RETURNING.weights, RETURNING.limits).of, rel=1e-12)
+
+
 def test_a_run_is_given_up_only_when_the_controller_falls_silent_or_overruns_its_own_time():
     from eha.tuning.online import ExperimentAborted
 

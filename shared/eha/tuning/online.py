@@ -238,6 +238,7 @@ class OnlineObjective:
         # (its statuses kept coming).
         patience = self.settings.run_timeout_s
         silent_since = time.monotonic()
+        first_t: float | None = None  # sample time of the first status after the run command
         run: list[ControlStatus] = []
         checked = start
         try:
@@ -256,16 +257,19 @@ class OnlineObjective:
                     return Score(of=lim.of_cap * (2.0 - min(k, n_expected - 1) / n_expected), rmse=float("nan"),
                                  jerk_rms=float("nan"), ok=False, reason=f"aborted: {rule} at sample {k}"), "", \
                         (run[0].t, run[-1].t)
-                if any(s.done for s in new):
-                    self.running = False  # ended by itself: nothing to stop
+                # Ended by itself: its done status, or, if that one was lost (control/status may drop
+                # samples on a busy machine), an idle status after the run's last engaged one.
+                if any(s.done for s in new) or (run and any(s.mode == "idle" and s.t > run[-1].t for s in new)):
+                    self.running = False  # nothing to stop
                     break
                 now = time.monotonic()
                 if new:
                     silent_since = now
+                    first_t = new[0].t if first_t is None else first_t
+                    if max(x.t for x in new) - first_t > duration + patience:
+                        raise ExperimentAborted(f"run did not end within {duration + patience:g} s of its own time")
                 elif now - silent_since > patience + (duration if not run else 0.0):
                     raise ExperimentAborted(f"no control status for {now - silent_since:.0f} s: the run did not end")
-                if run and run[-1].t - run[0].t > duration + patience:
-                    raise ExperimentAborted(f"run did not end within {duration + patience:g} s of its own time")
         finally:
             if self.running:
                 self.running = False
