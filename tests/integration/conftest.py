@@ -213,6 +213,13 @@ class Recent:
 
     def find(self, seq: int, source: str | None = None):
         """The kept message with this ``seq`` (and ``source``), newest first; AssertionError if none."""
+        msg = self.get(seq, source)
+        if msg is None:
+            raise AssertionError(f"no message with seq {seq} among the last {len(self._payloads)} on {self._key}")
+        return msg
+
+    def get(self, seq: int, source: str | None = None):
+        """The kept message with this ``seq`` (and ``source``), newest first; None if none."""
         for payload in reversed(list(self._payloads)):
             try:
                 head = msgpack.unpackb(payload)  # the seq without a validation of every message passed
@@ -222,7 +229,7 @@ class Recent:
                 msg = self.decoder.decode(self._key, self._model, payload)
                 if msg is not None:
                     return msg
-        raise AssertionError(f"no message with seq {seq} among the last {len(self._payloads)} on {self._key}")
+        return None
 
     def wait_newest(self, predicate: Callable[[Any], bool], timeout: float):
         """Wait until the newest message satisfies ``predicate``; return it."""

@@ -15,7 +15,7 @@ import threading
 import numpy as np
 import pytest
 
-from eha.client import request
+from eha.client import request, service_status
 from eha.compose import service_classes
 from eha.control.catalog import resolve_profile
 from eha.messages import ActuatorCommand, ActuatorState, ControlStatus, SensorSample
@@ -130,6 +130,12 @@ def test_composed_controller_hangs_safe_state_within_60_ms_and_all_messages_on_t
         composed.close()
 
 
+def run_over(items) -> bool:
+    """A status says the run ended (done), or an idle one came after the run's engaged ones."""
+    engaged = [x.t for x in items if x.mode != "idle"]
+    return any(x.done for x in items) or bool(engaged) and any(x.mode == "idle" and x.t > engaged[-1] for x in items)
+
+
 def lockstep_rmse(rig) -> float:
     status = rig.collect(rig.keys.control_status, ControlStatus)
     try:
@@ -137,11 +143,16 @@ def lockstep_rmse(rig) -> float:
         rig.wait_alive("controller")
         ack = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump"}, timeout=10.0)
         assert ack.ok, ack.message
-        items = status.wait_for(lambda xs: any(x.done for x in xs), 180.0)
+        # The run is over at its done status, or, should that one be lost (control/status is a DROP
+        # stream, and a loaded machine drops some of it for this process), at an idle status after it.
+        items = status.wait_for(lambda xs: run_over(xs), 180.0)
     finally:
         status.close()
-    final = next(x for x in items if x.done)
-    assert final.note == "", final.note
+    final = next((x for x in items if x.done), None)
+    if final is not None:
+        assert final.note == "", final.note
+    trips = next(s.counters for s in service_status(rig.session, rig.keys) if s.service == "simulator")
+    assert trips.get("guard_trips", 0) == 0
     trace = [x for x in items if x.mode != "idle"]
     err = np.array([s.reference - s.velocity for s in trace])
     print(f"{len(trace)} status samples")

@@ -194,7 +194,12 @@ def test_values_change_and_agree_with_the_bus(system, page):
     deadline = time.monotonic() + RIG_PROGRESS_S  # the values change as fast as the rig moves
     while min(len(v) for v in seen.values()) < 2 and time.monotonic() < deadline:
         text, seq = shown(page, "val-velocity")
-        assert text == f"{system['status'].find(seq).velocity:+.4f}"
+        status = system["status"].get(seq)
+        if status is None:
+            # control/status is a DROP stream: on a loaded machine this process's own subscriber can
+            # lose the very sample the page shows; compare the next one instead.
+            continue
+        assert text == f"{status.velocity:+.4f}"
         seen["velocity"].add(text)
         for key in ("p_a", "p_b"):
             text, seq = shown(page, f"val-{key}")
