@@ -63,6 +63,20 @@ def home(rig, status):
     status.wait_for(lambda xs: xs and xs[-1].t > ack.state["t"], 30.0)
 
 
+def run_over(xs) -> bool:
+    """The run ended: its done status, or an idle one after its engaged ones (control/status is a
+    DROP stream: a loaded machine loses some of it on the way to this process)."""
+    engaged = [x.t for x in xs if x.mode != "idle"]
+    return any(x.done for x in xs) or bool(engaged) and any(x.mode == "idle" and x.t > engaged[-1] for x in xs)
+
+
+def seq_span(items, predicate) -> int:
+    """Samples from the first to the last status satisfying ``predicate`` (one seq a sample): a
+    count that lost statuses in between do not shrink."""
+    seqs = [x.seq for x in items if predicate(x)]
+    return seqs[-1] - seqs[0] + 1 if seqs else 0
+
+
 def n_in_mode(mode, n):
     return lambda xs: sum(x.mode == mode for x in xs) >= n
 
@@ -72,21 +86,21 @@ def test_input_and_reference_profiles(loop):
     try:
         home(loop, status)
         cmd(loop, "run", profile="step-input-1v", mode="input")
-        items = status.wait_for(lambda xs: any(x.done for x in xs), 120.0)
+        items = status.wait_for(run_over, 120.0)
         run = [x for x in items if x.mode == "input"]
         u = np.array([x.u for x in run])
         assert set(np.round(u, 12)) == {0.0, 1.0}
-        assert 2900 <= np.count_nonzero(u == 1.0) <= 3001  # 1 V for 3 s at 1 kHz
+        assert 2900 <= seq_span(run, lambda x: x.u == 1.0) <= 3001  # 1 V for 3 s at 1 kHz
         assert max(x.velocity for x in run) > 0.005  # open loop: the arm moves
         n0 = len(items)
         home(loop, status)  # the 4 s step moves 0.2 m of the 0.25 m half stroke
         cmd(loop, "run", profile="step-0.05", mode="reference")
-        items = status.wait_for(lambda xs: any(x.done for x in xs[n0:]), 120.0)[n0:]
+        items = status.wait_for(lambda xs: run_over(xs[n0:]), 120.0)[n0:]
         ref_run = [x for x in items if x.mode == "reference"]
         ref = np.array([x.reference for x in ref_run])
         vel = np.array([x.velocity for x in ref_run])
         on = np.flatnonzero(ref == 0.05)
-        assert 3900 <= on.size <= 4001
+        assert 3900 <= seq_span(ref_run, lambda x: x.reference == 0.05) <= 4001
         assert abs(vel[on[-1]] - 0.05) < 0.01  # tracks by the end of the 4 s step
         assert all(abs(x.u) <= 6.4 for x in ref_run)
     finally:
