@@ -63,11 +63,11 @@ def home(rig, status):
     status.wait_for(lambda xs: xs and xs[-1].t > ack.state["t"], 30.0)
 
 
-def run_over(xs) -> bool:
-    """The run ended: its done status, or an idle one after its engaged ones (control/status is a
-    DROP stream: a loaded machine loses some of it on the way to this process)."""
-    engaged = [x.t for x in xs if x.mode != "idle"]
-    return any(x.done for x in xs) or bool(engaged) and any(x.mode == "idle" and x.t > engaged[-1] for x in xs)
+def run_over(xs, mode: str) -> bool:
+    """The run in ``mode`` ended: its done status, or an idle one after its statuses (control/status
+    is a DROP stream: a loaded machine loses some of it on the way to this process)."""
+    engaged = [x.t for x in xs if x.mode == mode]
+    return bool(engaged) and any((x.done or x.mode == "idle") and x.t >= engaged[-1] for x in xs)
 
 
 def seq_span(items, predicate) -> int:
@@ -86,7 +86,7 @@ def test_input_and_reference_profiles(loop):
     try:
         home(loop, status)
         cmd(loop, "run", profile="step-input-1v", mode="input")
-        items = status.wait_for(run_over, 120.0)
+        items = status.wait_for(lambda xs: run_over(xs, "input"), 120.0)
         run = [x for x in items if x.mode == "input"]
         u = np.array([x.u for x in run])
         assert set(np.round(u, 12)) == {0.0, 1.0}
@@ -95,7 +95,7 @@ def test_input_and_reference_profiles(loop):
         n0 = len(items)
         home(loop, status)  # the 4 s step moves 0.2 m of the 0.25 m half stroke
         cmd(loop, "run", profile="step-0.05", mode="reference")
-        items = status.wait_for(lambda xs: run_over(xs[n0:]), 120.0)[n0:]
+        items = status.wait_for(lambda xs: run_over(xs[n0:], "reference"), 120.0)[n0:]
         ref_run = [x for x in items if x.mode == "reference"]
         ref = np.array([x.reference for x in ref_run])
         vel = np.array([x.velocity for x in ref_run])

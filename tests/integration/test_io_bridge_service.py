@@ -206,10 +206,12 @@ def step_follows_through_the_bridge(rig) -> None:
 
 
 def test_the_pi_layout_bridge_and_controller_in_one_process_close_the_loop(rig):
-    """deploy/pi.toml's fast loop: io-bridge+controller composed, the default 50 ms watchdog."""
+    """deploy/pi.toml's fast loop: io-bridge+controller composed, closing the loop as separate ones do."""
     stop_leftovers(rig)
     composed = f"{NAME}+controller"
-    rig.start(composed, "io-bridge:rate_hz=100", "io-bridge:fake.plant.m_load=163")
+    # The same 0.2 s watchdog as above: beside two CPU burners and the suite, a composed process
+    # stalled for 0.155 s once (load average 17 on 2 cores).
+    rig.start(composed, "io-bridge:rate_hz=100", "io-bridge:fake.plant.m_load=163", "io-bridge:guard.timeout_s=0.2")
     try:
         step_follows_through_the_bridge(rig)
     finally:
