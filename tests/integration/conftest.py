@@ -52,6 +52,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def run_over(items, mode: str | None = None) -> bool:
+    """The run ended: its done status, or an idle status after its last engaged one.
+
+    ``control/status`` is a DROP stream: on a loaded machine this process's subscriber can lose
+    the done status itself. ``mode``: only statuses of that mode count as the run's (a module
+    that runs several profiles would otherwise take the previous run's tail for this one's).
+    """
+    engaged = [x.t for x in items if (x.mode == mode if mode else x.mode != "idle")]
+    return bool(engaged) and any((x.done or x.mode == "idle") and x.t >= engaged[-1] for x in items)
+
+
 @dataclass
 class Rig:
     """A hub session plus the service processes of one test rig."""

@@ -25,6 +25,8 @@ from eha.settings import load_settings
 from eha.sim.closed_loop import run_closed_loop
 from eha.zenoh_config import to_zenoh_config
 
+from .conftest import run_over
+
 pytestmark = pytest.mark.integration
 
 #: The guard's default timeout (50 ms) plus one state period at 1 kHz and one period of slack.
@@ -130,12 +132,6 @@ def test_composed_controller_hangs_safe_state_within_60_ms_and_all_messages_on_t
         composed.close()
 
 
-def run_over(items) -> bool:
-    """A status says the run ended (done), or an idle one came after the run's engaged ones."""
-    engaged = [x.t for x in items if x.mode != "idle"]
-    return any(x.done for x in items) or bool(engaged) and any(x.mode == "idle" and x.t > engaged[-1] for x in items)
-
-
 def lockstep_rmse(rig) -> float:
     status = rig.collect(rig.keys.control_status, ControlStatus)
     try:
@@ -143,9 +139,7 @@ def lockstep_rmse(rig) -> float:
         rig.wait_alive("controller")
         ack = request(rig.session, rig.keys.command("control", "run"), {"profile": "dig-and-dump"}, timeout=10.0)
         assert ack.ok, ack.message
-        # The run is over at its done status, or, should that one be lost (control/status is a DROP
-        # stream, and a loaded machine drops some of it for this process), at an idle status after it.
-        items = status.wait_for(lambda xs: run_over(xs), 180.0)
+        items = status.wait_for(run_over, 180.0)
     finally:
         status.close()
     final = next((x for x in items if x.done), None)

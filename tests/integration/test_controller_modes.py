@@ -11,6 +11,8 @@ from eha.client import request
 from eha.codec import encode
 from eha.messages import ActuatorState, ControlStatus, FaultStatus, JoystickSample
 
+from .conftest import run_over
+
 pytestmark = pytest.mark.integration
 
 KP, KI, DT = 4.0, 80.0, 1e-3  # controller defaults: eq-34 PID at the simulator's 1 kHz
@@ -61,13 +63,6 @@ def home(rig, status):
     ack = request(rig.session, rig.keys.command("sim", "reset"), timeout=5.0)
     assert ack.ok
     status.wait_for(lambda xs: xs and xs[-1].t > ack.state["t"], 30.0)
-
-
-def run_over(xs, mode: str) -> bool:
-    """The run in ``mode`` ended: its done status, or an idle one after its statuses (control/status
-    is a DROP stream: a loaded machine loses some of it on the way to this process)."""
-    engaged = [x.t for x in xs if x.mode == mode]
-    return bool(engaged) and any((x.done or x.mode == "idle") and x.t >= engaged[-1] for x in xs)
 
 
 def seq_span(items, predicate) -> int:
