@@ -63,14 +63,23 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def proc_figures(pid: int) -> tuple[int, float] | None:
-    """(threads, RSS in MB) of a live process, None if it is gone."""
+def proc_figures(pid: int) -> tuple[int, float, dict[str, int]] | None:
+    """(threads, RSS in MB, threads by name without their number) of a live process, None if it is gone.
+
+    The names tell Zenoh's runtime (``rx-``, ``tx-``, ``net-``...) from Python's own threads
+    (``python``), so a grown count says whose it is.
+    """
     try:
         with open(f"/proc/{pid}/status") as fh:
             fields = dict(line.split(":", 1) for line in fh if ":" in line)
+        names: dict[str, int] = {}
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/comm") as fh:
+                name = fh.read().strip().rstrip("0123456789")
+            names[name] = names.get(name, 0) + 1
     except OSError:
         return None
-    return int(fields["Threads"]), int(fields["VmRSS"].split()[0]) / 1024.0
+    return int(fields["Threads"]), int(fields["VmRSS"].split()[0]) / 1024.0, names
 
 
 @dataclass
@@ -149,7 +158,7 @@ class Soak:
         self.session = None
         self.entities: list = []
         self.faults: list[dict] = []
-        self.curves: dict[str, list[tuple[float, int, float]]] = {s: [] for s in args.services}
+        self.curves: dict[str, list[tuple[float, int, float, dict[str, int]]]] = {s: [] for s in args.services}
         self.recordings: list[Path] = []
         self.wedged = 0
         self.t0 = time.monotonic()
@@ -414,10 +423,13 @@ class Soak:
         curves = {}
         for name, pts in self.curves.items():
             if pts:
+                names = {n for p in pts for n in p[3]}
                 curves[name] = {"threads_first": pts[0][1], "threads_max": max(p[1] for p in pts),
                                 "threads_last": pts[-1][1], "rss_mb_first": round(pts[0][2], 1),
                                 "rss_mb_max": round(max(p[2] for p in pts), 1), "rss_mb_last": round(pts[-1][2], 1),
-                                "curve": " ".join(f"{t:.0f}s:{th}/{r:.0f}MB" for t, th, r in pts[:: max(1, len(pts) // 12)])}
+                                "threads_by_name_first": pts[0][3],
+                                "threads_by_name_max": {n: max(p[3].get(n, 0) for p in pts) for n in sorted(names)},
+                                "curve": " ".join(f"{t:.0f}s:{th}/{r:.0f}MB" for t, th, r, _ in pts[:: max(1, len(pts) // 12)])}
         return {
             "duration_s": round(time.monotonic() - self.t0, 1),
             "faults_injected": len(self.faults),

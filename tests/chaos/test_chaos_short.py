@@ -39,4 +39,10 @@ def test_short_chaos_run_stays_safe_and_answering(tmp_path):
     # The guard's 50 ms budget plus the hub's view of it on a loaded machine.
     assert figures["max_time_to_safe_s"] is None or figures["max_time_to_safe_s"] < 1.0
     for name, res in figures["resources"].items():
-        assert res["threads_max"] <= res["threads_first"] + 4, (name, res)
+        # Our own threads (named "python") must not grow with messages or faults: a thread per
+        # message would add hundreds in the 600-payload malformed burst. Zenoh's runtime threads
+        # (rx-/tx- per link, a lazily started watchdog) come and go with the peers: a killed and
+        # restarted peer leaves its link threads for a while (17 -> 22 seen beside two burners).
+        python_first = res["threads_by_name_first"].get("python", 0)
+        assert res["threads_by_name_max"].get("python", 0) <= python_first + 2, (name, res)
+        assert res["threads_max"] <= res["threads_first"] + 8, (name, res)
