@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import subprocess
@@ -11,7 +12,7 @@ import uuid
 
 import pytest
 
-from eha.client import alive_services, open_client, request
+from eha.client import Unreachable, alive_services, open_client, request
 from eha.codec import decode_strict
 from eha.keys import Keys
 from eha.messages import ServiceStatus
@@ -96,13 +97,26 @@ def test_a_10_mb_payload_is_refused_before_it_is_buffered(rig, tmp_path):
     rig.stop("recorder")
 
 
+def connect_when_listening(stack: contextlib.ExitStack, settings: ZenohSettings, up: subprocess.Popen, timeout: float):
+    """A client session to the hub of ``up`` once it listens (a loaded machine starts it after seconds)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return stack.enter_context(open_client(settings))
+        except Unreachable:
+            if up.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)
+
+
 def test_eha_up_says_when_its_recorder_stops_a_recording(tiny_fs, tmp_path):
     rig, endpoint = f"uprec{uuid.uuid4().hex[:6]}", f"tcp/127.0.0.1:{free_port()}"
     up = spawn([sys.executable, "-m", "eha.cli.main", "--hub", endpoint, "--rig", rig, "up", "--healthy",
                 "--profile", "step-0.05", "--no-live", "--services", "simulator,controller,recorder", "--log-dir", str(tmp_path / "logs")],
                stdout=subprocess.PIPE, text=True)
     try:
-        with open_client(ZenohSettings(rig=rig, connect=[endpoint])) as session:
+        with contextlib.ExitStack() as stack:
+            session = connect_when_listening(stack, ZenohSettings(rig=rig, connect=[endpoint]), up, 120.0)
             keys = Keys(rig)
             wait_until(lambda: alive_services(session, keys, timeout=0.3), lambda a: "recorder" in a, 120.0,
                        "the recorder of eha up alive")
