@@ -8,7 +8,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from eha.cli.up import StatusInbox, Trace
+from eha.cli.up import StatusInbox, Trace, closing_lost_note
 from eha.messages import ControlStatus
 
 
@@ -35,6 +35,35 @@ def test_summary_matches_the_full_trace():
     assert s["max_abs_u_V"] == pytest.approx(max(abs(m.u) for m in msgs))
     assert s["p_a_MPa_max"] == pytest.approx(1.000999) and s["p_b_MPa_min"] == pytest.approx(1.999001)
     assert s["latched_at_s"] == pytest.approx(0.7)
+
+
+def test_an_idle_status_after_the_run_ends_it_when_the_closing_status_was_lost():
+    rng = np.random.default_rng(3)
+    trace = Trace()
+    idle = status(0, rng).model_copy(update={"mode": "idle"})
+    trace.add(idle)  # idle before the run: not its end
+    assert not trace.done.is_set()
+    for k in range(1, 50):
+        trace.add(status(k, rng))
+    assert not trace.done.is_set()
+    trace.add(idle.model_copy(update={"seq": 60, "t": 10.06}))  # the done status (seq 50) never arrived
+    assert trace.done.is_set() and trace.closing_lost and trace.note == ""
+    assert trace.summary()["samples"] == 49
+
+
+def test_a_closing_status_that_arrives_is_not_lost():
+    rng = np.random.default_rng(4)
+    trace = Trace()
+    trace.add(status(1, rng))
+    trace.add(status(2, rng).model_copy(update={"mode": "idle", "done": True, "note": "guard tripped"}))
+    trace.add(status(3, rng).model_copy(update={"mode": "idle"}))
+    assert trace.done.is_set() and not trace.closing_lost and trace.note == "guard tripped"
+
+
+def test_how_a_run_ended_is_read_from_the_controller_counters_when_its_closing_status_was_lost():
+    assert closing_lost_note({"runs_ended_by_guard_trip": 0, "samples": 9}) == ""
+    note = closing_lost_note({"runs_ended_by_guard_trip": 1})
+    assert note.startswith("the actuator's guard tripped") and "log" in note
 
 
 def test_memory_is_flat_however_long_the_run():

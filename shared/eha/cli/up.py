@@ -242,6 +242,10 @@ class Trace:
     latched_at: float = math.nan
     dof_set: float = 0.0
     note: str = ""
+    #: The run ended without its closing (``done``) status: ``control/status`` is a DROP stream,
+    #: and a loaded machine can lose that one sample; an idle status after the run's engaged ones
+    #: ends it then.
+    closing_lost: bool = False
     last: ControlStatus | None = None
     done: threading.Event = field(default_factory=threading.Event)
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -267,6 +271,9 @@ class Trace:
                 self.dof_set = max(self.dof_set, st.dof_set)
         if st.done:
             self.note = st.note
+            self.done.set()
+        elif st.mode == "idle" and self.t0 is not None and not self.done.is_set():
+            self.closing_lost = True
             self.done.set()
 
     def run_time(self, st: ControlStatus | None) -> float | None:
@@ -349,6 +356,19 @@ def late_commands_line(counters: dict[str, int]) -> str | None:
         return None
     late = counters.get("late_commands", 0)
     return f"{'late commands':22s} {late} of {received} received ({100.0 * late / received:.2f} %)"
+
+
+#: Controller counters of runs that did not end at their profile's end, and what they mean.
+ABNORMAL_ENDS = {"runs_ended_by_guard_trip": "the actuator's guard tripped",
+                 "runs_ended_by_outside_disarm": "the actuator was disarmed from outside",
+                 "runs_ended_by_actuator_restart": "the actuator side restarted"}
+
+
+def closing_lost_note(counters: dict[str, int]) -> str:
+    """How the run ended, from the controller's counters, when its closing status was lost ("" if at the
+    profile's end). ``eha up`` starts one run per controller, so any count is this run's."""
+    ended = [what for name, what in ABNORMAL_ENDS.items() if counters.get(name, 0) > 0]
+    return "; ".join(ended) + " (the controller's counters; its log has the reason)" if ended else ""
 
 
 def missed_periods_line(counters: dict[str, int]) -> str | None:
@@ -645,6 +665,7 @@ def up(
     finally:
         _finish_stopping()
         sim_counters: dict[str, int] = {}
+        controller_counters: dict[str, int] = {}
         gaps: dict[str, int] = {}
         try:
             for st in service_status(hub, tgt.keys, timeout=0.5):
@@ -652,6 +673,8 @@ def up(
                     gaps[st.instance] = st.counters["sequence_gaps"]
                 if st.service == "simulator":
                     sim_counters = st.counters
+                elif st.service == "controller":
+                    controller_counters = st.counters
                 elif st.service == "recorder" and recorder is not None:
                     recorder.seen(st.counters)  # an abort since its last poll still makes the summary
         except Exception as exc:  # the summary is best effort once services are going down
@@ -674,6 +697,10 @@ def up(
     if recorder is not None and recorder.aborted:
         typer.secho(f"  {'recording stopped':22s} {', '.join(recorder.aborted)} (a write error; see the recorder's log)",
                     fg=typer.colors.RED)
+    if trace.closing_lost:
+        trace.note = closing_lost_note(controller_counters)
+        typer.echo(f"  {'closing status':22s} not received (control/status drops samples under load); "
+                   "the run's end was taken from the idle status after it")
     if trace.note:
         typer.secho(f"  run ended early: {trace.note}", fg=typer.colors.RED)
         advice = trip_advice(trace.note, timing)
