@@ -7,6 +7,8 @@ from eha.detection.battery import (
     COMMISSION_CLASSES,
     COMMISSION_SEED0,
     NOISE_SEED0,
+    PLANT_SEED0,
+    CaseResult,
     CaseSpec,
     commission_rig,
     run_case,
@@ -24,6 +26,7 @@ from eha.detection.flow_balance import (
     flow_blocks,
     flow_estimates,
 )
+from eha.plant.truth import sample_truth
 from eha.sim.closed_loop import T_PA_MEAS, T_PB_MEAS, T_SOL_Y, T_SOL_Z, T_U, T_X_MEAS
 
 
@@ -47,6 +50,18 @@ def test_battery_smallest_configuration():
     assert "| four-pulse |" in tables(s)
 
 
+def test_decidable_fraction_is_counted_after_the_start_up_window():
+    t = np.arange(1, 41) * 0.5  # 20 s of decisions, one per block
+    ready = t >= 10.0  # the start-up window (10 s) cannot decide; after it, all but 5 blocks
+    ready[-5:] = False
+    empty = np.zeros(t.size)
+    r = CaseResult(CaseSpec(0, "idle", 0, "none", 0.0, 0.0, 20.0, 0), 0.0, t, ready, np.zeros(t.size, bool),
+                   np.full(t.size, "none"), empty, empty, empty, np.where(ready, "", "warming up"))
+    c = summarise([r], startup_s=10.0)["classes"]["idle"]
+    assert c["decisions"] == 21 and c["decidable"] == pytest.approx(16 / 21)
+    assert c["decidable_with_startup"] == pytest.approx(16 / 40)
+
+
 def test_true_leak_schedules():
     t = np.array([0.0, 10.0, 14.9, 15.0, 160.0, 400.0])
     assert list(true_leak("intermittent", 7.0, 10.0, t)) == [0.0, 7.0, 7.0, 0.0, 0.0 if (150 // 5) % 2 else 7.0,
@@ -58,7 +73,18 @@ def test_true_leak_schedules():
 def test_commissioning_learns_the_rig_and_refuses_a_growing_leak():
     model, note = commission_rig(3)
     assert model is not None, note
-    assert model.settings.k_cross_lam > 0.0 and model.settings.max_window_s > model.settings.window_s
+    st, plate, truth = model.settings, FlowBalanceSettings(), sample_truth(PLANT_SEED0 + 3).plant
+    # Hand calculation: the balance holds with each chamber's area scaled by true area over
+    # plate area, divided by the pump's true-over-plate K_m V_d (both are +-5 % off plate data).
+    pump = truth.K_m * truth.V_d / (plate.K_m * plate.V_d)
+    assert st.A_a / plate.A_a == pytest.approx(truth.A_a / plate.A_a / pump, rel=0.01)
+    assert st.A_b / plate.A_b == pytest.approx(truth.A_b / plate.A_b / pump, rel=0.01)
+    assert st.K_m == plate.K_m and st.V_d == plate.V_d
+    # gap flows run from high to low pressure: both terms >= 0, a healthy loss at 7 MPa
+    lost_7mpa = (st.k_cross_lam + st.k_case) * 7e6 * 6e4
+    assert st.k_cross_lam >= 0.0 and st.k_case >= 0.0 and 0.0 < lost_7mpa < 1.5
+    assert st.max_window_s > st.window_s
+    assert "held out (leave one record out)" in model.source
     # the same commissioning runs with a leak growing 0 -> 7 L/min over 300 s from their start
     # (up to 1.9 L/min at their end): refused, not absorbed into the healthy cross flow
     growing = [_record(CaseSpec(3, cls, j, "growing", 7.0, 0.0, 80.0, COMMISSION_SEED0 + 30 + j))

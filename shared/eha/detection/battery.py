@@ -275,8 +275,13 @@ def _fmt(x, f="{:.1f}"):
     return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f.format(x)
 
 
-def summarise(results: list[CaseResult], window_s: float = 10.0) -> dict:
-    """Figures of a battery: false alarms, detection per severity, decidability per class, estimates."""
+def summarise(results: list[CaseResult], window_s: float = 10.0, startup_s: float = 10.0) -> dict:
+    """Figures of a battery: false alarms, detection per severity, decidability per class, estimates.
+
+    Every case starts the detector afresh, and its first ``startup_s`` (one estimate window)
+    cannot be decided by construction: the decidable fraction of a motion class is counted
+    after it (``decidable``), and also over the whole run (``decidable_with_startup``).
+    """
     out: dict = {"healthy": {}, "faults": {}, "classes": {}, "fractal": {}}
     healthy = [r for r in results if r.spec.fault == "none"]
     hours = sum(r.spec.duration for r in healthy) / 3600.0
@@ -296,10 +301,12 @@ def summarise(results: list[CaseResult], window_s: float = 10.0) -> dict:
     for cls in PROFILE_CLASSES:
         rs = [r for r in results if r.spec.profile == cls and r.spec.fault == "none"]
         if rs:
-            ready = np.concatenate([r.ready for r in rs])
-            per_rig = [float(r.ready.mean()) for r in rs if r.ready.size]
-            out["classes"][cls] = {"decidable": float(ready.mean()), "worst_rig": min(per_rig) if per_rig else np.nan,
-                                   "decisions": int(ready.size)}
+            after = [r.ready[r.t >= startup_s] for r in rs]
+            ready = np.concatenate(after)
+            per_rig = [float(a.mean()) for a in after if a.size]
+            out["classes"][cls] = {"decidable": float(ready.mean()) if ready.size else np.nan,
+                                   "worst_rig": min(per_rig) if per_rig else np.nan, "decisions": int(ready.size),
+                                   "decidable_with_startup": float(np.concatenate([r.ready for r in rs]).mean())}
     for kind, value in FAULTS:
         rs = [r for r in results if r.spec.fault == kind and r.spec.value == value]
         if not rs:
@@ -357,9 +364,11 @@ def tables(summary: dict) -> str:
         f = summary["fractal"]["healthy"]
         lines += [f"Fractal DoF, healthy: {f['false']} detections of {f['decisions']} ready points "
                   f"({f['hours']:.2f} h).", ""]
-    lines += ["| motion class | decidable (flow balance) | worst rig | decisions |", "|---|---|---|---|"]
+    lines += ["| motion class | decidable (flow balance, after the start-up window) | worst rig | decisions "
+              "| decidable with the start-up |", "|---|---|---|---|---|"]
     for cls, c in summary["classes"].items():
-        lines.append(f"| {cls} | {100 * c['decidable']:.1f} % | {100 * c['worst_rig']:.1f} % | {c['decisions']} |")
+        lines.append(f"| {cls} | {100 * c['decidable']:.1f} % | {100 * c['worst_rig']:.1f} % | {c['decisions']} "
+                     f"| {100 * c['decidable_with_startup']:.1f} % |")
     lines += ["", "| fault | cases | detected (right type, decidable, from onset + 10 s) | decidable after onset "
               "| first detection median / max s (never) | median estimate error (worst) | misattributed decisions "
               "| fractal DoF detected |", "|---|---|---|---|---|---|---|---|"]

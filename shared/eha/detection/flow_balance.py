@@ -127,6 +127,10 @@ class FlowBalanceSettings(BaseModel):
     motor_zeta: float = Field(
         0.0, ge=0, description="0: first-order motor lag tau_m; > 0: second-order drive with this damping and "
         "w_n = 2 zeta / tau_m (commissioning)")
+    air_fraction: float = Field(
+        0.0, ge=0, le=0.05, description="entrained air volume fraction at 1 atm (commissioning); its "
+        "compressibility, large at low pressure, is subtracted from the balance")
+    air_polytropic: float = Field(1.2, ge=1.0, le=1.4, description="polytropic exponent of the entrained air")
 
     @classmethod
     def from_plant(cls, params, **overrides) -> FlowBalanceSettings:
@@ -345,6 +349,23 @@ def _bound_code(p, lo, hi, smooth_s, dt):
     return 4 if m.max() > hi else 0
 
 
+P_ATM = 101325.0
+
+
+def _air_volume(p0, p1, st: FlowBalanceSettings):
+    """Volume of entrained air, per unit chamber volume and per unit air fraction, given up between
+    gauge pressures ``p0`` and ``p1``: ``int dp X(p) / (n p_abs)`` with ``X(p) = (p_atm / p_abs)^(1/n)``.
+
+    With air the effective bulk modulus is ``1/beta = 1/beta_l + X0 X(p) / (n p_abs)`` (air
+    compressed polytropically beside the liquid), so the compressed volume of a chamber is
+    ``V (dp / beta_l + X0 [X(p0) - X(p1)])``.  Absolute pressure bounded below by 0.2 atm.
+    """
+    inv_n = 1.0 / st.air_polytropic
+    r0 = (P_ATM / np.maximum(p0 + P_ATM, 0.2 * P_ATM)) ** inv_n
+    r1 = (P_ATM / np.maximum(p1 + P_ATM, 0.2 * P_ATM)) ** inv_n
+    return r0 - r1
+
+
 def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z, since_start):
     """The two equations of the block of samples ``i0 .. i0 + n`` (arrays indexed from 0)."""
     i1 = i0 + n
@@ -372,7 +393,12 @@ def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z,
     base = st.k_cross_lam * float((p_a[i0:i1] - p_b[i0:i1]).mean())
     y = ((v_pumped - st.A_a * dx) / T - base - st.k_case * float(p_a[i0:i1].mean()),
          (v_pumped - st.A_b * dx) / T - base + st.k_case * float(p_b[i0:i1].mean()))
-    c = ((st.V_oa + st.A_a * xm) * (p_a[i1] - p_a[i0]) / T, -(st.V_ob - st.A_b * xm) * (p_b[i1] - p_b[i0]) / T)
+    v_a, v_b = st.V_oa + st.A_a * xm, st.V_ob - st.A_b * xm
+    c = (v_a * (p_a[i1] - p_a[i0]) / T, -v_b * (p_b[i1] - p_b[i0]) / T)
+    if st.air_fraction > 0.0:
+        # the entrained air's share of the compressed volume is known from commissioning
+        y = (y[0] - st.air_fraction * v_a * _air_volume(p_a[i0], p_a[i1], st) / T,
+             y[1] + st.air_fraction * v_b * _air_volume(p_b[i0], p_b[i1], st) / T)
     return y, s, c, a_why == 0, b_why == 0, a_why, b_why
 
 
@@ -663,27 +689,54 @@ class CommissioningError(ValueError):
 
 
 def _nuisance_rows(records, dt, st: FlowBalanceSettings):
-    """Regressors of the healthy balance ``y = (1-eta) q_p + k_lam dp + k_case (+-p) + g c`` per valid equation."""
-    bumped = st.model_copy(update={"K_m": st.K_m * 1.01})
+    """Regressors of the healthy balance per valid equation.
+
+    ``y = e_a A_a v [A closed] + e_b A_b v [B closed] + k_lam dp + k_case (+-p) + g c``: a
+    chamber's swept flow ``A v`` (``v = dx / T``) with its own coefficient, because the
+    ratio of the true pump displacement to the true piston area differs between the two
+    chambers (``K_m V_d``, ``A_a`` and ``A_b`` are each known to a few per cent only); a
+    single pump gain would leave the difference as a leak that depends on which chamber
+    carries the motion.
+    """
     cols = []
+    n = st.block_samples(dt)
     for r in records:
-        args = (r["u"], r["sol_y"], r["sol_z"], r["x"], r["p_a"], r["p_b"])
-        b1, b2 = flow_blocks(*args, dt, st), flow_blocks(*args, dt, bumped)
-        n = st.block_samples(dt)
+        b1 = flow_blocks(r["u"], r["sol_y"], r["sol_z"], r["x"], r["p_a"], r["p_b"], dt, st)
         p_a, p_b = np.asarray(r["p_a"], dtype=np.float64), np.asarray(r["p_b"], dtype=np.float64)
+        x = np.asarray(r["x"], dtype=np.float64)
         nb = b1.t.size
         pa_m = p_a[:nb * n].reshape(nb, n).mean(axis=1)
         pb_m = p_b[:nb * n].reshape(nb, n).mean(axis=1)
-        q_p = (b2.y - b1.y) / 0.01
+        ends = np.arange(nb + 1) * n
+        v = np.diff(x[ends]) / (n * dt)
+        xm = 0.5 * (x[ends[:-1]] + x[ends[1:]])
+        T = n * dt
+        air = ((st.V_oa + st.A_a * xm) * _air_volume(p_a[ends[:-1]], p_a[ends[1:]], st) / T,
+               -(st.V_ob - st.A_b * xm) * _air_volume(p_b[ends[:-1]], p_b[ends[1:]], st) / T)
+        zero = np.zeros(nb)
         for j, ok in ((0, b1.a_ok), (1, b1.b_ok)):
             side = pa_m if j == 0 else -pb_m
-            cols.append(np.column_stack([b1.y[ok, j], -q_p[ok, j], (pa_m - pb_m)[ok], side[ok], b1.c[ok, j]]))
-    m = np.vstack(cols) if cols else np.zeros((0, 5))
+            swept_a, swept_b = (st.A_a * v, zero) if j == 0 else (zero, st.A_b * v)
+            cols.append(np.column_stack([b1.y[ok, j], swept_a[ok], swept_b[ok], (pa_m - pb_m)[ok], side[ok],
+                                         b1.c[ok, j], air[j][ok]]))
+    m = np.vstack(cols) if cols else np.zeros((0, 7))
     return m[:, 0], m[:, 1:]
 
 
+#: Lower bounds of the nuisance coefficients (columns of :func:`_nuisance_rows`): the area
+#: corrections are free; gap flows run from high to low pressure, and the liquid's
+#: compressibility and the air fraction are positive, so those are >= 0.  Without the bounds a light-load rig, whose pressures all sit
+#: near 0.5-1 MPa, traded a negative cross flow against a positive case drain.
+_NUISANCE_LOWER = np.array([-np.inf, -np.inf, 0.0, 0.0, 0.0, 0.0])
+
+
 def _nuisance_fit(y, a):
-    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    from scipy.optimize import lsq_linear
+
+    scale = np.sqrt((a * a).sum(axis=0))
+    scale[scale == 0.0] = 1.0
+    res = lsq_linear(a / scale, y, bounds=(_NUISANCE_LOWER, np.inf), method="bvls")
+    coef = res.x / scale
     resid = y - a @ coef
     return coef, float(resid @ resid / max(1, y.size - a.shape[1]))
 
@@ -695,12 +748,15 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     """Self-calibration of the nuisance parameters from healthy operation on the rig, then the healthy bands.
 
     From plate data and healthy records only, it identifies what plate data
-    get wrong and a healthy rig has: the pump's volumetric gain ``eta``
-    (``K_m V_d``), the motor's dynamics (first order, or a second-order drive:
+    get wrong and a healthy rig has: each chamber's effective area (its true
+    area over the pump's true ``K_m V_d``, both relative to plate data: the
+    two chambers differ, because ``A_a``, ``A_b`` and ``K_m V_d`` are each off
+    by a few per cent), the motor's dynamics (first order, or a second-order drive:
     a grid over ``tau_grid`` times the plate ``tau_m`` and ``zeta_grid``, least
     residual), the healthy laminar cross-port flow of the
     pump (``k_cross_lam``, per Pa of ``p_a - p_b``), the case drain of the
-    closed chamber (``k_case``) and the bulk modulus.  Pressure-sensor
+    closed chamber (``k_case``) and the bulk modulus; the gap flows and the
+    compressibility are bounded at >= 0 (bounded least squares).  Pressure-sensor
     offsets need no parameter: only pressure differences over time and
     ``ssqrt(p_a - p_b)`` enter, and an offset of 0.03 MPa moves the latter by
     under 1 % above 1.5 MPa.
@@ -716,6 +772,11 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     constants on the time scale of a commissioning run (minutes), a leak that
     develops there is not; after commissioning they are frozen, so a later
     leak cannot drift into them.
+
+    The leak threshold is set on motion the fit has not seen: besides the
+    in-sample healthy quantile of :func:`calibrate_flow_balance`, each record
+    is judged with the nuisance fit of the other records (leave one record
+    out), and the larger threshold is kept.
 
     Raises
     ------
@@ -735,8 +796,7 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
         if best is None or s2 < best[0]:
             best = (s2, st, coef)
     _, st, coef = best
-    d_eta, k_lam, k_case, g = coef
-    eta = 1.0 + d_eta
+    e_a, e_b, k_lam, k_case, g, air = coef
     # cross flow and case drain are nearly collinear (the closed chamber carries the pressure):
     # the guard is on their sum, the healthy flow lost from a closed chamber at 7 MPa
     cross_7 = (k_lam + k_case) * 7e6 * M3S_TO_LPM
@@ -756,17 +816,43 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
             raise CommissioningError("too few valid equations in one half of the commissioning records")
         c2, _ = _nuisance_fit(y2, a2)
         dp = settings.dp_ref
-        # healthy cross flow at dp_ref, plus the pump-gain term at a typical 1 V of pump flow
-        halves.append(((c2[1] + c2[2]) * dp + c2[0] * st.K_m * st.V_d) * M3S_TO_LPM)
+        # healthy cross flow at dp_ref, plus the swept-flow terms at the pump flow of 1 V
+        q_1v = st.K_m * st.V_d
+        halves.append(((c2[2] + c2[3]) * dp + 0.5 * (c2[0] + c2[1]) * q_1v) * M3S_TO_LPM)
     if abs(halves[1] - halves[0]) > max_half_diff_lpm:
         raise CommissioningError(f"the cross flow changed by {halves[1] - halves[0]:+.3f} L/min between the halves "
                                  "of commissioning (a leak developing?); not absorbed")
-    st = st.model_copy(update={"K_m": st.K_m * eta, "k_cross_lam": float(k_lam), "k_case": float(k_case),
-                               "max_window_s": max(max_window_s, st.window_s), "max_corr": max_corr})
-    if g > 0:
-        st = st.model_copy(update={"beta_nominal": float(1.0 / g)})
-    note = (f"commissioned: eta x{eta:.4f}, tau_m {st.tau_m:.4f} s, zeta {st.motor_zeta:g}, healthy cross flow + "
-            f"case drain {cross_7:.3f} L/min at 7 MPa, beta {st.beta_nominal / 1e6:.0f} MPa")
+    grid_st = st
+    st = _commissioned(grid_st, coef, max_window_s, max_corr)
+    note = (f"commissioned: effective areas A_a x{1.0 + e_a:.4f}, A_b x{1.0 + e_b:.4f}, tau_m {st.tau_m:.4f} s, zeta {st.motor_zeta:g}, healthy cross flow + "
+            f"case drain {cross_7:.3f} L/min at 7 MPa, beta {st.beta_nominal / 1e6:.0f} MPa, air {air:.4f}")
+    # The healthy band is set on motion the fit has not seen: each record is judged by the
+    # nuisance fit of the others (leave one record out). In-sample residuals of a few
+    # minutes understate how far a held-out motion class moves the healthy estimate.
+    quantile, margin = calibrate_kw.get("quantile", 0.999), calibrate_kw.get("margin", 0.25)
+    held_out = []
+    if len(records) > 1:
+        for k, rec in enumerate(records):
+            y_k, a_k = _nuisance_rows(records[:k] + records[k + 1:], dt, grid_st)
+            st_k = _commissioned(grid_st, _nuisance_fit(y_k, a_k)[0], max_window_s, max_corr)
+            est = flow_estimates(flow_blocks(rec["u"], rec["sol_y"], rec["sol_z"], rec["x"], rec["p_a"], rec["p_b"],
+                                             dt, st_k), st_k)
+            held_out += [abs(e.leak_lpm) for e in est if e.ready]
     model = calibrate_flow_balance(records, dt, st, pump_gain=False, source=f"{source}; {note}" if source else note,
                                    created=created, **calibrate_kw)
-    return model.model_copy(update={"beta_ci_z": beta_ci_z})
+    update = {"beta_ci_z": beta_ci_z}
+    if held_out:
+        q = float(np.quantile(held_out, quantile))
+        update["threshold_lpm"] = max(model.threshold_lpm, (1.0 + margin) * q)
+        update["source"] = f"{model.source}; held out (leave one record out): |leak| q{quantile:g} = {q:.3f} L/min"
+    return model.model_copy(update=update)
+
+
+def _commissioned(st: FlowBalanceSettings, coef, max_window_s: float, max_corr: float) -> FlowBalanceSettings:
+    """Settings with the nuisance coefficients of :func:`_nuisance_rows` applied."""
+    e_a, e_b, k_lam, k_case, g, air = coef
+    st = st.model_copy(update={"A_a": st.A_a * (1.0 + e_a), "A_b": st.A_b * (1.0 + e_b),
+                               "k_cross_lam": float(k_lam), "k_case": float(k_case),
+                               "air_fraction": float(min(air, 0.05)),
+                               "max_window_s": max(max_window_s, st.window_s), "max_corr": max_corr})
+    return st.model_copy(update={"beta_nominal": float(1.0 / g)}) if g > 0 else st
