@@ -10,6 +10,7 @@ from eha.detection.battery import (
     PLANT_SEED0,
     CaseResult,
     CaseSpec,
+    battery_cases,
     commission_rig,
     run_case,
     simulate_case,
@@ -60,6 +61,14 @@ def test_decidable_fraction_is_counted_after_the_start_up_window():
     c = summarise([r], startup_s=10.0)["classes"]["idle"]
     assert c["decisions"] == 21 and c["decidable"] == pytest.approx(16 / 21)
     assert c["decidable_with_startup"] == pytest.approx(16 / 40)
+
+
+def test_a_development_set_shares_no_rig_and_no_seed_with_the_reported_battery():
+    reported = battery_cases(50, 10.0)
+    dev = battery_cases(12, 1.0, first_plant=1000)
+    assert {c.plant for c in reported} == set(range(50)) and {c.plant for c in dev} == set(range(1000, 1012))
+    assert not {c.noise_seed for c in reported} & {c.noise_seed for c in dev}
+    assert battery_cases(3, 0.1) == battery_cases(3, 0.1, first_plant=0)
 
 
 def test_true_leak_schedules():

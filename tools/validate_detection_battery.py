@@ -27,16 +27,19 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--fractal-every", type=int, default=5,
                     help="fractal DoF on every fault case and the healthy cases of every n-th rig (0: off)")
+    ap.add_argument("--first-plant", type=int, default=0,
+                    help="index of the first rig (1000: a development set disjoint from the reported rigs 0-49)")
     ap.add_argument("--write-docs", action="store_true")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     res, notes = run_battery(a.plants, a.hours, a.jobs, a.fractal_every,
                              progress=lambda done, total: print(f"{done:.0f} of {total:.0f} simulated s",
-                                                               file=sys.stderr, flush=True))
+                                                               file=sys.stderr, flush=True),
+                             first_plant=a.first_plant)
     cmd = (f"python tools/validate_detection_battery.py --plants {a.plants} --hours {a.hours:g} --jobs {a.jobs} "
-           f"--fractal-every {a.fractal_every}")
-    text = f"Command: `{cmd}` ({time.perf_counter() - t0:.0f} s wall on the shared machine).\n\n" + report(
-        res, notes, a.plants, a.hours)
+           f"--fractal-every {a.fractal_every}" + (f" --first-plant {a.first_plant}" if a.first_plant else ""))
+    text = f"Command: `{cmd}` ({time.perf_counter() - t0:.0f} s wall).\n\n" + report(
+        res, notes, a.plants, a.hours, a.first_plant)
     print(text)
     if a.write_docs:
         doc = DOC.read_text(encoding="utf-8")

@@ -21,6 +21,9 @@ def detection(
     fractal_every: int = typer.Option(0, "--fractal-every", min=0,
                                       help="fractal DoF on the fault cases and the healthy cases of every n-th rig "
                                            "(0: off)"),
+    first_plant: int = typer.Option(0, "--first-plant", min=0,
+                                    help="index of the first rig (e.g. 1000: a development set that shares no rig "
+                                         "or seed with the reported battery, rigs 0-49)"),
 ) -> None:
     """Leak and bulk-modulus detection on sampled truth-model rigs: false alarms, detection, decidability."""
     import sys
@@ -36,5 +39,5 @@ def detection(
             bar.length = round(total)
             bar.update(round(done) - bar.pos)
 
-        res, notes = run_battery(plants, hours, jobs, fractal_every, progress=step)
-    typer.echo(report(res, notes, plants, hours))
+        res, notes = run_battery(plants, hours, jobs, fractal_every, progress=step, first_plant=first_plant)
+    typer.echo(report(res, notes, plants, hours, first_plant))

@@ -248,19 +248,25 @@ def commission_rig(plant: int, seconds: float = COMMISSION_S, base: FlowBalanceM
     return m, m.source
 
 
-def battery_cases(plants: int = 50, hours: float = 10.0, fault_s: float = 120.0, onset: float = 60.0):
+def battery_cases(plants: int = 50, hours: float = 10.0, fault_s: float = 120.0, onset: float = 60.0,
+                  first_plant: int = 0):
     """The cases of a battery: healthy time spread over rigs and motion classes, then one fault case per
-    (rig, fault) pair in round robin over the fault list and the motion classes."""
+    (rig, fault) pair in round robin over the fault list and the motion classes.
+
+    ``first_plant``: rigs ``first_plant .. first_plant + plants - 1`` (and noise seeds offset by
+    ``1000 * first_plant``): a development set at e.g. 1000 shares no rig and no seed with the
+    reported battery (rigs 0-49).
+    """
     cases = []
     per_plant = hours * 3600.0 / plants
     n_cls = len(PROFILE_CLASSES)
     seg = per_plant / n_cls
-    k = 0
-    for i in range(plants):
+    k = 1000 * first_plant
+    for i in range(first_plant, first_plant + plants):
         for j, cls in enumerate(PROFILE_CLASSES):
             cases.append(CaseSpec(i, cls, i, "none", 0.0, 0.0, seg, NOISE_SEED0 + k))
             k += 1
-    for i in range(plants):
+    for i in range(first_plant, first_plant + plants):
         for j, (kind, value) in enumerate(FAULTS):
             if (i + j) % 5:  # a fifth of the (rig, fault) pairs: every fault on plants/5 rigs
                 continue
@@ -427,7 +433,8 @@ def _fractal_model():
     return detector_model(DetectionSpec(method="fractal"))
 
 
-def run_battery(plants: int = 50, hours: float = 10.0, jobs: int = 1, fractal_every: int = 5, progress=None):
+def run_battery(plants: int = 50, hours: float = 10.0, jobs: int = 1, fractal_every: int = 5, progress=None,
+                first_plant: int = 0):
     """Run the battery; returns ``(results per detector name, commissioning notes per rig)``.
 
     ``fractal_every``: the fractal DoF runs on every fault case and on the healthy cases of
@@ -435,7 +442,7 @@ def run_battery(plants: int = 50, hours: float = 10.0, jobs: int = 1, fractal_ev
     ``progress(done, total)``: simulated seconds done and in total, at the start and after each
     commissioning and each case (a rig's job is minutes of simulation in the full battery).
     """
-    cases = battery_cases(plants, hours)
+    cases = battery_cases(plants, hours, first_plant=first_plant)
     by_rig: dict[int, list] = {}
     for c in cases:
         by_rig.setdefault(c.plant, []).append(c)
@@ -487,10 +494,11 @@ def run_battery(plants: int = 50, hours: float = 10.0, jobs: int = 1, fractal_ev
     return results, notes
 
 
-def report(results, notes, plants: int, hours: float) -> str:
+def report(results, notes, plants: int, hours: float, first_plant: int = 0) -> str:
     """The battery's markdown: commissioning, then the tables per detector."""
     refused = {p: n for p, (ok, n) in notes.items() if not ok}
-    lines = [f"Battery: {plants} truth rigs (`sample_truth(PLANT_SEED0 + i)`, PLANT_SEED0 = {PLANT_SEED0}), "
+    rigs = f"i = {first_plant}-{first_plant + plants - 1}, " if first_plant else ""
+    lines = [f"Battery: {plants} truth rigs (`sample_truth(PLANT_SEED0 + i)`, {rigs}PLANT_SEED0 = {PLANT_SEED0}), "
              f"{hours:g} h healthy in total over the motion classes, every fault on {max(1, plants // 5)} rigs; "
              f"noise seeds from {NOISE_SEED0}, commissioning seeds from {COMMISSION_SEED0}.", "",
              f"Commissioning (self-calibration, `commission`): {plants - len(refused)} of {plants} rigs accepted."]
