@@ -34,15 +34,26 @@ def motor_volume(u, st=ST, dt=DT, sub=20):
     return fine.reshape(-1, sub).sum(axis=1) * st.V_d
 
 
-def synthetic(k_l=0.0, beta=ST.beta_nominal, seconds=30.0, closed="a", seed=0, dp=1.5e6, p_ramp=0.0):
-    """A record that satisfies the closed-chamber balance: positions follow from the pumped volume."""
+def beta_with_air(p, beta_l, air, n=1.2, p_atm=101325.0):
+    """Effective bulk modulus with entrained air (a hand-written form of the textbook model)."""
+    p_abs = p + p_atm
+    x_air = air * (p_atm / p_abs) ** (1.0 / n)
+    return 1.0 / (1.0 / beta_l + x_air / (n * p_abs))
+
+
+def synthetic(k_l=0.0, beta=ST.beta_nominal, seconds=30.0, closed="a", seed=0, dp=1.5e6, p_ramp=0.0, air=0.0,
+              p_mean=2.5e6):
+    """A record that satisfies the closed-chamber balance: positions follow from the pumped volume.
+
+    With ``air`` the compressibility of each 1 ms step is taken at the step's mid pressure
+    (a midpoint rule, independent of the library's closed-form integral)."""
     rng = np.random.default_rng(seed)
     n = int(seconds / DT) + 1
     # piecewise-constant command, changing every 0.2 s
     u = np.repeat(rng.uniform(-3, 3, n // 200 + 1), 200)[:n]
     vol = motor_volume(u)
     t = np.arange(n) * DT
-    p_base = 2.5e6 + p_ramp * np.sin(2 * np.pi * t / 3.0)
+    p_base = p_mean + p_ramp * np.sin(2 * np.pi * t / 3.0)
     if closed == "a":
         p_a, p_b = p_base, p_base - dp
         area, vo, sign, pc = ST.A_a, ST.V_oa, 1.0, p_a
@@ -54,7 +65,8 @@ def synthetic(k_l=0.0, beta=ST.beta_nominal, seconds=30.0, closed="a", seed=0, d
     for k in range(n - 1):
         # A_a dx = dV_pumped - Q_x dt - (V/beta) dp   (A closed; B: V_b with the opposite sign)
         v = vo + sign * area * x[k]
-        x[k + 1] = x[k] + (vol[k] - q_x * DT - sign * v / beta * (pc[k + 1] - pc[k])) / area
+        b_k = beta_with_air(0.5 * (pc[k] + pc[k + 1]), beta, air) if air else beta
+        x[k + 1] = x[k] + (vol[k] - q_x * DT - sign * v / b_k * (pc[k + 1] - pc[k])) / area
     sol_y = np.full(n, closed == "a")
     sol_z = np.full(n, closed == "b")
     return dict(u=u, sol_y=sol_y, sol_z=sol_z, x=x, p_a=p_a, p_b=p_b)
@@ -82,6 +94,27 @@ def test_bulk_modulus_is_estimated_when_pressure_moves():
 def test_without_pressure_excitation_beta_stays_nominal_and_is_flagged():
     est = [e for e in flow_estimates(flow_blocks(**synthetic(0.0), dt=DT), ST) if e.ready]
     assert all(e.beta == pytest.approx(ST.beta_nominal, rel=1e-6) for e in est)
+
+
+@pytest.mark.parametrize("closed", ["a", "b"])
+def test_entrained_air_known_from_commissioning_leaves_no_false_leak(closed):
+    # 0.4 % air at 0.6-1.4 MPa: the effective bulk modulus is 0.65-0.86 of the liquid's
+    rec = synthetic(0.0, closed=closed, p_ramp=0.4e6, p_mean=1.0e6, dp=0.4e6, air=0.004)
+    with_air = ST.model_copy(update={"air_fraction": 0.004})
+    est = [e for e in flow_estimates(flow_blocks(**rec, dt=DT, settings=with_air), with_air) if e.ready]
+    assert est and max(abs(e.leak_lpm) for e in est) < 0.02
+    assert np.median([e.beta for e in est]) == pytest.approx(ST.beta_nominal, rel=0.05)
+    # without the air term a single bulk modulus is fitted: the effective one near the mean pressure
+    plain = [e for e in flow_estimates(flow_blocks(**rec, dt=DT), ST) if e.ready]
+    assert np.median([e.beta for e in plain]) == pytest.approx(beta_with_air(1.0e6, ST.beta_nominal, 0.004), rel=0.03)
+
+
+def test_a_closed_chamber_at_charge_pressure_is_the_reason_not_the_open_port():
+    rec = synthetic(0.0, closed="a")
+    rec["p_a"] = np.full_like(rec["p_a"], ST.p_charge - ST.dp_check)  # fed by its make-up check valve
+    est = flow_estimates(flow_blocks(**rec, dt=DT), ST)
+    assert not any(e.ready for e in est)
+    assert {e.reason for e in est[ST.window_blocks():]} == {"closed chamber at charge pressure (make-up check valve)"}
 
 
 def test_blocks_with_the_open_port_switching_are_not_used():

@@ -442,7 +442,10 @@ def _window_fit(y, s, c, ok, why, st):
     if fit[2] < 0:
         return (np.nan, np.nan, -fit[2], np.inf), "leak and bulk modulus not separable (too little pressure motion)"
     if fit[2] < st.min_rows or not np.isfinite(fit[0]):
-        codes = why[max(0, n - w):].ravel()
+        # A block's reason is its closed chamber's (charge or relief pressure, warming up) rather
+        # than "port open" of the other, which is the normal state of the other chamber.
+        recent = why[max(0, n - w):]
+        codes = np.where((recent > 0).all(axis=1), recent.max(axis=1), 0) if recent.size else recent.ravel()
         codes = codes[codes > 0]
         reason = REASONS[int(np.bincount(codes).argmax())] if codes.size else "no pressure excitation"
     return fit, reason
