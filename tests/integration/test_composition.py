@@ -132,7 +132,8 @@ def test_composed_controller_hangs_safe_state_within_60_ms_and_all_messages_on_t
         composed.close()
 
 
-def lockstep_rmse(rig) -> float:
+def lockstep_trace(rig) -> list:
+    """The engaged statuses of one lock-step dig-and-dump run (a DROP stream: some may be missing)."""
     status = rig.collect(rig.keys.control_status, ControlStatus)
     try:
         rig.wait_alive("simulator")
@@ -147,10 +148,26 @@ def lockstep_rmse(rig) -> float:
         assert final.note == "", final.note
     trips = next(s.counters for s in service_status(rig.session, rig.keys) if s.service == "simulator")
     assert trips.get("guard_trips", 0) == 0
-    trace = [x for x in items if x.mode != "idle"]
-    err = np.array([s.reference - s.velocity for s in trace])
-    print(f"{len(trace)} status samples")
-    return float(np.sqrt(np.mean(err**2)))
+    return [x for x in items if x.mode != "idle"]
+
+
+def same_samples(trace, reference: np.ndarray) -> tuple[list, np.ndarray]:
+    """The received statuses that an in-process run also has, and their indices into it: one controller
+    seq per sample, aligned where the received references match exactly (the run's first status may
+    be lost, and the composed run has a status on each side of the in-process run's samples)."""
+    rel = np.array([x.seq for x in trace]) - trace[0].seq
+    refs = np.array([x.reference for x in trace])
+    best = None
+    for d in range(-5, 2000):
+        keep = (rel + d >= 0) & (rel + d < reference.size)
+        if keep.mean() < 0.99:
+            break
+        mismatch = float(np.max(np.abs(refs[keep] - reference[rel[keep] + d])))
+        if best is None or mismatch < best[0]:
+            best = (mismatch, d, keep)
+    assert best is not None and best[0] < 1e-9, f"no alignment of the received references ({best[:2]})"
+    _, d, keep = best
+    return [x for x, k in zip(trace, keep) if k], rel[keep] + d
 
 
 def test_composed_lockstep_loop_tracks_like_the_in_process_loop(rig):
@@ -158,12 +175,16 @@ def test_composed_lockstep_loop_tracks_like_the_in_process_loop(rig):
     # machine can delay one command by more than the default second.
     composed = Composed(rig, "simulator:timing=lockstep", "simulator:seed=3", "simulator:lockstep_timeout_s=30")
     try:
-        rmse_composed = lockstep_rmse(rig)
+        trace = lockstep_trace(rig)
     finally:
         composed.close()
     inproc = run_closed_loop(resolve_profile("dig-and-dump"), PlantParams(), seed=3)
-    rmse_inproc = float(np.sqrt(np.mean((inproc.reference - inproc.v_est) ** 2)))
-    print(f"RMSE composed {rmse_composed:.5f} in-process {rmse_inproc:.5f}")
-    # Composed: 0.3 % from the in-process loop in two runs. The same loop as separate processes
-    # (1.7 % and 3.5 %) is test_loop_over_zenoh's, with its 5 % tolerance.
-    assert rmse_composed == pytest.approx(rmse_inproc, rel=0.02)
+    # Both over the samples this process received (a loaded run lost 4 % of them in bursts, which
+    # moved the composed run's RMSE 2.7 % against the full in-process run's).
+    trace, idx = same_samples(trace, inproc.reference)
+    rmse_composed = float(np.sqrt(np.mean(np.array([x.reference - x.velocity for x in trace]) ** 2)))
+    rmse_inproc = float(np.sqrt(np.mean((inproc.reference - inproc.v_est)[idx] ** 2)))
+    print(f"{len(trace)} of {inproc.reference.size} samples; RMSE composed {rmse_composed:.6f} in-process {rmse_inproc:.6f}")
+    # Lock-step and composed, the loop is the in-process one: equal to 5 digits on the same samples.
+    # The same loop as separate processes in real time (1.7 % and 3.5 %) is test_loop_over_zenoh's.
+    assert rmse_composed == pytest.approx(rmse_inproc, rel=1e-3)
