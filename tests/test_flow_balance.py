@@ -117,6 +117,15 @@ def test_a_closed_chamber_at_charge_pressure_is_the_reason_not_the_open_port():
     assert {e.reason for e in est[ST.window_blocks():]} == {"closed chamber at charge pressure (make-up check valve)"}
 
 
+def test_a_small_pressure_drop_across_the_piston_is_not_decided():
+    gated = ST.model_copy(update={"min_dp": 0.2e6})
+    small = flow_estimates(flow_blocks(**synthetic(0.0, dp=0.1e6), dt=DT, settings=gated), gated)
+    assert not any(e.ready for e in small)
+    assert small[-1].reason.startswith("too little pressure across the piston")
+    large = flow_estimates(flow_blocks(**synthetic(0.0, dp=1.5e6), dt=DT, settings=gated), gated)
+    assert all(e.ready for e in large[ST.window_blocks():])
+
+
 def test_blocks_with_the_open_port_switching_are_not_used():
     rec = synthetic(0.0)
     rec["sol_z"] = rec["sol_y"].copy()  # both ports open: no closed chamber anywhere

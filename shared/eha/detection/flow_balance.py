@@ -121,6 +121,10 @@ class FlowBalanceSettings(BaseModel):
         0.0, description="healthy laminar cross-port flow (pump) per Pa of p_a - p_b, m^3/(s Pa) (commissioning)")
     k_case: float = Field(
         0.0, description="healthy case drain of the closed chamber per Pa, m^3/(s Pa) (commissioning)")
+    min_dp: float = Field(
+        0.0, ge=0, description="a block whose mean |p_a - p_b| is below this is not used: the leak is stated at "
+        "dp_ref, a flow error at small dp is magnified sqrt(dp_ref / dp) times, and transducer offsets (+-0.03 MPa "
+        "each) move ssqrt(dp) by up to 15 % at 0.2 MPa; Pa (commissioning: 0.2 MPa)")
     max_corr: float = Field(
         1.0, gt=0, le=1.0, description="a window whose leak and bulk-modulus regressors correlate more than "
         "this is not decidable (the two cannot be told apart); 1: off")
@@ -209,7 +213,7 @@ class FlowDecisionResult:
 
 #: Why a chamber equation of a block is not valid (codes of FlowBlocks.a_why / b_why).
 REASONS = ("", "port open or valve settling", "warming up", "closed chamber at charge pressure (make-up check valve)",
-           "closed chamber at relief pressure")
+           "closed chamber at relief pressure", "too little pressure across the piston (a leak would pass almost no flow)")
 
 
 class FlowDecision:
@@ -388,6 +392,8 @@ def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z,
         a_why = 2 if not warm else _bound_code(p_a[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
     if b_why == 0:
         b_why = 2 if not warm else _bound_code(p_b[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
+    if st.min_dp > 0.0 and abs(float((p_a[i0:i1] - p_b[i0:i1]).mean())) < st.min_dp:
+        a_why, b_why = (5 if a_why == 0 else a_why), (5 if b_why == 0 else b_why)
     # Healthy cross-port (pump) and case-drain flows found at commissioning are part of the
     # healthy balance: subtracted, so that only the change is reported as a leak.
     base = st.k_cross_lam * float((p_a[i0:i1] - p_b[i0:i1]).mean())
@@ -747,6 +753,7 @@ def _nuisance_fit(y, a):
 def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95, 1.0, 1.05, 1.1),
                zeta_grid=(0.0, 0.7, 0.85, 1.0, 1.2),
                max_cross_lpm_7mpa=1.5, max_half_diff_lpm=0.15, max_window_s=30.0, beta_ci_z=2.0, max_corr=0.95,
+               min_dp=0.2e6,
                source="", created=None, **calibrate_kw) -> FlowBalanceModel:
     """Self-calibration of the nuisance parameters from healthy operation on the rig, then the healthy bands.
 
@@ -826,36 +833,51 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
         raise CommissioningError(f"the cross flow changed by {halves[1] - halves[0]:+.3f} L/min between the halves "
                                  "of commissioning (a leak developing?); not absorbed")
     grid_st = st
-    st = _commissioned(grid_st, coef, max_window_s, max_corr)
+    st = _commissioned(grid_st, coef, max_window_s, max_corr, min_dp)
     note = (f"commissioned: effective areas A_a x{1.0 + e_a:.4f}, A_b x{1.0 + e_b:.4f}, tau_m {st.tau_m:.4f} s, zeta {st.motor_zeta:g}, healthy cross flow + "
             f"case drain {cross_7:.3f} L/min at 7 MPa, beta {st.beta_nominal / 1e6:.0f} MPa, air {air:.4f}")
     # The healthy band is set on motion the fit has not seen: each record is judged by the
     # nuisance fit of the others (leave one record out). In-sample residuals of a few
     # minutes understate how far a held-out motion class moves the healthy estimate.
     quantile, margin = calibrate_kw.get("quantile", 0.999), calibrate_kw.get("margin", 0.25)
-    held_out = []
+    beta_margin, beta_points = calibrate_kw.get("beta_margin", 0.1), calibrate_kw.get("beta_points", 40)
+    held_out, held_out_betas = [], []
     if len(records) > 1:
         for k, rec in enumerate(records):
             y_k, a_k = _nuisance_rows(records[:k] + records[k + 1:], dt, grid_st)
-            st_k = _commissioned(grid_st, _nuisance_fit(y_k, a_k)[0], max_window_s, max_corr)
+            st_k = _commissioned(grid_st, _nuisance_fit(y_k, a_k)[0], max_window_s, max_corr, min_dp)
             est = flow_estimates(flow_blocks(rec["u"], rec["sol_y"], rec["sol_z"], rec["x"], rec["p_a"], rec["p_b"],
                                              dt, st_k), st_k)
             held_out += [abs(e.leak_lpm) for e in est if e.ready]
-    model = calibrate_flow_balance(records, dt, st, pump_gain=False, source=f"{source}; {note}" if source else note,
-                                   created=created, **calibrate_kw)
+            probe = FlowDecision(FlowBalanceModel(settings=st_k, beta_points=beta_points))
+            held_out_betas += [d.beta for d in probe.run(est) if d.ready and np.isfinite(d.beta)]
+    try:
+        model = calibrate_flow_balance(records, dt, st, pump_gain=False,
+                                       source=f"{source}; {note}" if source else note, created=created, **calibrate_kw)
+    except ValueError as exc:
+        raise CommissioningError(f"{exc}: the commissioning motion must put {min_dp / 1e6:g} MPa across the piston "
+                                 "(run it with a load)") from exc
     update = {"beta_ci_z": beta_ci_z}
     if held_out:
         q = float(np.quantile(held_out, quantile))
         update["threshold_lpm"] = max(model.threshold_lpm, (1.0 + margin) * q)
         update["source"] = f"{model.source}; held out (leave one record out): |leak| q{quantile:g} = {q:.3f} L/min"
+        lo, hi = model.beta_band
+        if held_out_betas and hi < 1e15:  # the band is widened to the held-out estimates, never enabled by them
+            q_lo, q_hi = np.quantile(held_out_betas, [1.0 - quantile, quantile])
+            update["beta_band"] = (min(lo, float(q_lo / (1.0 + beta_margin))), max(hi, float(q_hi * (1.0 + beta_margin))))
+            update["source"] += f", bulk modulus q = {q_lo / 1e6:.0f}-{q_hi / 1e6:.0f} MPa"
     return model.model_copy(update=update)
 
 
-def _commissioned(st: FlowBalanceSettings, coef, max_window_s: float, max_corr: float) -> FlowBalanceSettings:
-    """Settings with the nuisance coefficients of :func:`_nuisance_rows` applied."""
+def _commissioned(st: FlowBalanceSettings, coef, max_window_s: float, max_corr: float,
+                  min_dp: float) -> FlowBalanceSettings:
+    """Operating settings: the nuisance coefficients of :func:`_nuisance_rows` applied (the fit itself
+    uses every valid block, whatever its pressure drop)."""
     e_a, e_b, k_lam, k_case, g, air = coef
     st = st.model_copy(update={"A_a": st.A_a * (1.0 + e_a), "A_b": st.A_b * (1.0 + e_b),
                                "k_cross_lam": float(k_lam), "k_case": float(k_case),
                                "air_fraction": float(min(air, 0.05)),
-                               "max_window_s": max(max_window_s, st.window_s), "max_corr": max_corr})
+                               "max_window_s": max(max_window_s, st.window_s), "max_corr": max_corr,
+                               "min_dp": min_dp})
     return st.model_copy(update={"beta_nominal": float(1.0 / g)}) if g > 0 else st
