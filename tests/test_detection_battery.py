@@ -71,6 +71,15 @@ def test_a_development_set_shares_no_rig_and_no_seed_with_the_reported_battery()
     assert battery_cases(3, 0.1) == battery_cases(3, 0.1, first_plant=0)
 
 
+def test_a_rig_refused_at_commissioning_counts_as_undecidable_not_as_absent():
+    spec = CaseSpec(0, "four-pulse", 0, "none", 0.0, 0.0, 20.0, NOISE_SEED0)
+    res = run_case(spec, models={"packaged": default_model(), "commissioned": None})
+    refused = res["commissioned"]
+    assert refused.t.size == res["packaged"].t.size > 0
+    assert not refused.ready.any() and set(refused.reason) == {"not commissioned (commissioning refused)"}
+    assert summarise([refused])["classes"]["four-pulse"]["decidable"] == 0.0
+
+
 def test_true_leak_schedules():
     t = np.array([0.0, 10.0, 14.9, 15.0, 160.0, 400.0])
     assert list(true_leak("intermittent", 7.0, 10.0, t)) == [0.0, 7.0, 7.0, 0.0, 0.0 if (150 // 5) % 2 else 7.0,

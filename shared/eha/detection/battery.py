@@ -198,12 +198,21 @@ def run_case(spec: CaseSpec, model: FlowBalanceModel | None = None, fractal_mode
     """Simulate one case and run the detectors on it.
 
     With ``models`` (name -> :class:`FlowBalanceModel`, or None for a rig whose
-    commissioning was refused) the result is a dict of :class:`CaseResult` per
-    name, all on the same simulated run; the fractal DoF is attached to each.
+    commissioning was refused: all its decisions undecidable) the result is a dict of
+    :class:`CaseResult` per name, all on the same simulated run; the fractal DoF is
+    attached to each.
     """
     tr, load = simulate_case(spec)
     named = models if models is not None else {"": model if model is not None else default_model()}
     out = {name: _decisions(spec, load, tr, m) for name, m in named.items() if m is not None}
+    for name in (n for n, m in named.items() if m is None):
+        # a rig whose commissioning was refused has no detector: every decision is undecidable
+        like = next(iter(out.values())) if out else _decisions(spec, load, tr, default_model())
+        none = np.zeros(like.t.size, dtype=bool)
+        out[name] = CaseResult(spec=spec, load=load, t=like.t, ready=none, detected=none,
+                               fault_type=np.full(like.t.size, "none"), leak=np.full(like.t.size, np.nan),
+                               beta=np.full(like.t.size, np.nan), dof=np.zeros(like.t.size),
+                               reason=np.full(like.t.size, "not commissioned (commissioning refused)"))
     if fractal_model is not None:
         from eha.detection.dof import degree_of_fault_trajectory
         from eha.detection.signals import monitored_signal
