@@ -67,6 +67,8 @@ app.command()(operate_cmd.maintenance)
 app.add_typer(operate_cmd.joystick_app, name="joystick")
 app.command("analyze")(analyze_cmd.analyze)
 app.command("calibrate")(calibrate_cmd.calibrate)
+from eha.cli import commission_cmd  # noqa: E402
+app.command("commission")(commission_cmd.commission)
 from eha.cli import record_cmd  # noqa: E402  (appended registration)
 app.add_typer(record_cmd.app, name="record")
 from eha.cli import replay_cmd  # noqa: E402
