@@ -15,6 +15,8 @@ from eha.hardware import MotorStage
 from eha.messages import ActuatorCommand, ActuatorState, SensorSample
 from eha.service import publisher_options
 
+from .conftest import wait_until
+
 pytestmark = pytest.mark.integration
 
 NAME = "io-bridge"
@@ -96,8 +98,22 @@ def test_samples_guard_trip_latch_and_bad_payloads(rig):
         assert (c["gpio_sol_y"], c["gpio_sol_z"]) == (1, 0)
         raw.wait_for(lambda xs: xs[-1].x > x0 + 0.003, 5.0)
 
-        # No more commands: trips to 0 V and solenoids off ...
+        # No more commands: trips to 0 V and solenoids off ... A last command answering a sample
+        # three periods old still has its latency taken (against its own sample, late as it is).
         responder.on = False
+        before, deadline = None, time.monotonic() + 5.0
+        while True:  # until the responder's last answer has landed: two equal readings
+            now = counters(rig).get("latency_n", 0)
+            if now == before:
+                break
+            assert time.monotonic() < deadline, "latency_n does not settle"
+            before = now
+            time.sleep(0.2)
+        old = raw.snapshot()[-3]
+        rig.session.put(rig.keys.actuator_command, encode(ActuatorCommand(
+            source="test", seq=old.seq, t=old.t, u=U, sol_y=True, reply_to=old.seq)))
+        wait_until(lambda: counters(rig).get("latency_n", 0), lambda n: n > before, 5.0, "the late command's latency")
+        assert counters(rig)["latency_n"] == before + 1
         tripped = states.wait_for(lambda xs: xs[-1].tripped, 5.0)[-1]
         assert (tripped.u, tripped.sol_y, tripped.sol_z) == (0.0, False, False)
         assert tripped.reason.startswith("no valid command")

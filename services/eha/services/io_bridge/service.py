@@ -105,7 +105,9 @@ class IoBridgeService(Service):
         self._t = 0.0
         self._arm_seq = -1
         self._last_reply_to = -1
-        self._published_at = 0.0
+        # (seq, when it was published) of the recent samples, by seq modulo the size: the latency of a
+        # command is taken against its own sample, a late one included (as the simulator does).
+        self._published_at: list[tuple[int, float]] = [(-1, 0.0)] * SAMPLE_TIMES
         self._hw_fault = ""
         self._command_reply_to = None  # reply_to of the command the guard holds
         # Outputs of the last write and the guard state after it, reported by the next sample.
@@ -140,8 +142,10 @@ class IoBridgeService(Service):
                 # Not the armer's: no latency, lateness or watchdog credit (counted by the guard).
                 self.count("commands_rejected")
                 return
-            if cmd.reply_to is not None and cmd.reply_to == self._seq and self._published_at > 0.0:
-                self.latency.add(received - self._published_at)
+            if cmd.reply_to is not None:
+                seq, published = self._published_at[cmd.reply_to % SAMPLE_TIMES]
+                if seq == cmd.reply_to:
+                    self.latency.add(received - published)
             if cmd.reply_to is not None and cmd.reply_to < self._seq and self.guard.armed:
                 self.count("late_commands")  # its sample's period is over: the previous command was held
             if cmd.reply_to is not None and cmd.reply_to > self._seq:
@@ -231,7 +235,7 @@ class IoBridgeService(Service):
                 tripped=tripped,
             )
             self._sample_times[self._seq % SAMPLE_TIMES] = (self._seq, t)
-            self._published_at = time.perf_counter()
+            self._published_at[self._seq % SAMPLE_TIMES] = (self._seq, time.perf_counter())
         self.publish(self.keys.sensor_raw, sample)
         self.count("samples")
 
