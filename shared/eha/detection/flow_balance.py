@@ -700,7 +700,8 @@ class CommissioningError(ValueError):
 def _nuisance_rows(records, dt, st: FlowBalanceSettings):
     """Regressors of the healthy balance per valid equation.
 
-    ``y = e_a A_a v [A closed] + e_b A_b v [B closed] + k_lam dp + k_case (+-p) + g c``: a
+    ``y = e_a A_a v [A closed] + e_b A_b v [B closed] + k_lam dp + k_case (+-p) + g c + X0 c_air``
+    (``c_air``: the chamber's air volume term of :func:`_air_volume`, per unit air fraction); a
     chamber's swept flow ``A v`` (``v = dx / T``) with its own coefficient, because the
     ratio of the true pump displacement to the true piston area differs between the two
     chambers (``K_m V_d``, ``A_a`` and ``A_b`` are each known to a few per cent only); a
@@ -734,8 +735,9 @@ def _nuisance_rows(records, dt, st: FlowBalanceSettings):
 
 #: Lower bounds of the nuisance coefficients (columns of :func:`_nuisance_rows`): the area
 #: corrections are free; gap flows run from high to low pressure, and the liquid's
-#: compressibility and the air fraction are positive, so those are >= 0.  Without the bounds a light-load rig, whose pressures all sit
-#: near 0.5-1 MPa, traded a negative cross flow against a positive case drain.
+#: compressibility and the air fraction are positive, so those are >= 0.  Without the
+#: bounds a light-load rig, whose pressures all sit near 0.5-1 MPa, traded a negative
+#: cross flow against a positive case drain.
 _NUISANCE_LOWER = np.array([-np.inf, -np.inf, 0.0, 0.0, 0.0, 0.0])
 
 
@@ -765,8 +767,9 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     a grid over ``tau_grid`` times the plate ``tau_m`` and ``zeta_grid``, least
     residual), the healthy laminar cross-port flow of the
     pump (``k_cross_lam``, per Pa of ``p_a - p_b``), the case drain of the
-    closed chamber (``k_case``) and the bulk modulus; the gap flows and the
-    compressibility are bounded at >= 0 (bounded least squares).  Pressure-sensor
+    closed chamber (``k_case``), the liquid's bulk modulus and the entrained
+    air fraction (:func:`_air_volume`); the gap flows, the compressibility and
+    the air are bounded at >= 0 (bounded least squares).  Pressure-sensor
     offsets need no parameter: only pressure differences over time and
     ``ssqrt(p_a - p_b)`` enter, and an offset of 0.03 MPa moves the latter by
     under 1 % above 1.5 MPa.
@@ -783,10 +786,12 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     develops there is not; after commissioning they are frozen, so a later
     leak cannot drift into them.
 
-    The leak threshold is set on motion the fit has not seen: besides the
-    in-sample healthy quantile of :func:`calibrate_flow_balance`, each record
-    is judged with the nuisance fit of the other records (leave one record
-    out), and the larger threshold is kept.
+    The leak threshold and the bulk-modulus band are set on motion the fit has
+    not seen: besides the in-sample healthy quantiles of
+    :func:`calibrate_flow_balance`, each record is judged with the nuisance fit
+    of the other records (leave one record out), and the wider band is kept.
+    The operating settings decide only blocks with ``min_dp`` or more across
+    the piston (the fit itself uses every valid block).
 
     Raises
     ------
@@ -834,8 +839,9 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
                                  "of commissioning (a leak developing?); not absorbed")
     grid_st = st
     st = _commissioned(grid_st, coef, max_window_s, max_corr, min_dp)
-    note = (f"commissioned: effective areas A_a x{1.0 + e_a:.4f}, A_b x{1.0 + e_b:.4f}, tau_m {st.tau_m:.4f} s, zeta {st.motor_zeta:g}, healthy cross flow + "
-            f"case drain {cross_7:.3f} L/min at 7 MPa, beta {st.beta_nominal / 1e6:.0f} MPa, air {air:.4f}")
+    note = (f"commissioned: effective areas A_a x{1.0 + e_a:.4f}, A_b x{1.0 + e_b:.4f}, tau_m {st.tau_m:.4f} s, "
+            f"zeta {st.motor_zeta:g}, healthy cross flow + case drain {cross_7:.3f} L/min at 7 MPa, "
+            f"beta {st.beta_nominal / 1e6:.0f} MPa, air {air:.4f}")
     # The healthy band is set on motion the fit has not seen: each record is judged by the
     # nuisance fit of the others (leave one record out). In-sample residuals of a few
     # minutes understate how far a held-out motion class moves the healthy estimate.
