@@ -37,18 +37,43 @@ def test_summary_matches_the_full_trace():
     assert s["latched_at_s"] == pytest.approx(0.7)
 
 
-def test_an_idle_status_after_the_run_ends_it_when_the_closing_status_was_lost():
+def test_an_idle_status_after_the_whole_run_ends_it_when_the_closing_status_was_lost():
     rng = np.random.default_rng(3)
-    trace = Trace()
+    trace = Trace(duration_s=0.05)
     idle = status(0, rng).model_copy(update={"mode": "idle"})
     trace.add(idle)  # idle before the run: not its end
     assert not trace.done.is_set()
-    for k in range(1, 50):
+    for k in range(1, 51):
         trace.add(status(k, rng))
     assert not trace.done.is_set()
-    trace.add(idle.model_copy(update={"seq": 60, "t": 10.06}))  # the done status (seq 50) never arrived
+    trace.add(idle.model_copy(update={"seq": 60, "t": 10.06}))  # the done status (seq 51) never arrived
     assert trace.done.is_set() and trace.closing_lost and trace.note == ""
-    assert trace.summary()["samples"] == 49
+    assert trace.summary()["samples"] == 50
+
+
+def test_a_short_idle_stretch_inside_the_run_does_not_end_it():
+    # a controller that engaged provisionally before the arm acknowledgement (a secure link)
+    rng = np.random.default_rng(5)
+    trace = Trace(duration_s=6.0)
+    for k in range(1, 6):
+        trace.add(status(k, rng))
+    for k in range(6, 300):  # 0.3 s idle
+        trace.add(status(k, rng).model_copy(update={"mode": "idle"}))
+    for k in range(300, 400):
+        trace.add(status(k, rng))
+    assert not trace.done.is_set()
+
+
+def test_a_second_of_idle_after_a_run_cut_short_ends_it():
+    rng = np.random.default_rng(6)
+    trace = Trace(duration_s=90.0)  # the run ends after 0.1 s; its closing status is lost
+    for k in range(1, 100):
+        trace.add(status(k, rng))
+    for k in range(100, 1099):
+        trace.add(status(k, rng).model_copy(update={"mode": "idle"}))
+    assert not trace.done.is_set()
+    trace.add(status(1110, rng).model_copy(update={"mode": "idle"}))
+    assert trace.done.is_set() and trace.closing_lost
 
 
 def test_a_closing_status_that_arrives_is_not_lost():

@@ -221,6 +221,10 @@ class RecorderWatch:
         return new
 
 
+#: Sample time of idle statuses after a run's engaged ones that ends a run whose closing status was lost.
+IDLE_ENDS_RUN_S = 1.0
+
+
 @dataclass
 class Trace:
     """What ``eha up`` collects from the control status stream for its summary.
@@ -243,9 +247,14 @@ class Trace:
     dof_set: float = 0.0
     note: str = ""
     #: The run ended without its closing (``done``) status: ``control/status`` is a DROP stream,
-    #: and a loaded machine can lose that one sample; an idle status after the run's engaged ones
-    #: ends it then.
+    #: and a loaded machine can lose that one sample. Idle statuses after the run's engaged ones
+    #: end it then, once the run has reached its profile's ``duration_s``, or after
+    #: ``IDLE_ENDS_RUN_S`` of sample time idle (a run ended early). A shorter idle stretch is not
+    #: an end: a controller that engaged provisionally before the actuator's arm acknowledgement
+    #: (a secure link) is idle for a few samples before the run proper.
     closing_lost: bool = False
+    duration_s: float = math.inf
+    idle_since: float | None = None
     last: ControlStatus | None = None
     done: threading.Event = field(default_factory=threading.Event)
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -254,6 +263,7 @@ class Trace:
         with self.lock:
             self.last = st
             if st.mode != "idle":
+                self.idle_since = None
                 if self.t0 is None:
                     self.t0 = st.t
                 self.t_last = st.t
@@ -273,8 +283,14 @@ class Trace:
             self.note = st.note
             self.done.set()
         elif st.mode == "idle" and self.t0 is not None and not self.done.is_set():
-            self.closing_lost = True
-            self.done.set()
+            with self.lock:
+                if self.idle_since is None:
+                    self.idle_since = st.t
+                ended = (self.t_last - self.t0 >= self.duration_s - 0.5
+                         or st.t - self.idle_since >= IDLE_ENDS_RUN_S)
+            if ended:
+                self.closing_lost = True
+                self.done.set()
 
     def run_time(self, st: ControlStatus | None) -> float | None:
         """Time into the run of ``st`` [s], or None before the run's first sample."""
@@ -626,6 +642,7 @@ def up(
         ack = request(hub, tgt.keys.command("control", "run"), {"profile": profile}, timeout=10.0)
         if not ack.ok:
             fail(f"controller refused the run: {ack.message}")
+        trace.duration_s = float(ack.state.get("duration_s", math.inf))
         typer.echo(f"running profile {profile!r} ({ack.state.get('duration_s', float('nan')):.1f} s), Ctrl-C to stop")
         pending = list(schedule)
         recorder = RecorderWatch(hub, tgt.keys) if "recorder" in names else None
