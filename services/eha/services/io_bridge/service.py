@@ -105,18 +105,17 @@ class IoBridgeService(Service):
         self._t = 0.0
         self._arm_seq = -1
         self._last_reply_to = -1
-        # (seq, when it was published) of the recent samples, by seq modulo the size: the latency of a
-        # command is taken against its own sample, a late one included (as the simulator does).
-        self._published_at: list[tuple[int, float]] = [(-1, 0.0)] * SAMPLE_TIMES
         self._hw_fault = ""
         self._command_reply_to = None  # reply_to of the command the guard holds
         # Outputs of the last write and the guard state after it, reported by the next sample.
         self._applied = (0.0, False, False, None, False, False)
         self.latency = LatencyStats()
         self.read_time = LatencyStats()
-        # (seq, t) of the recent samples, by seq modulo the size: the guard dates a command by the
-        # sample it answers. An answer to a sample no longer in it is far older than any budget.
-        self._sample_times: list[tuple[int, float]] = [(-1, 0.0)] * SAMPLE_TIMES
+        # (seq, t, when it was published) of the recent samples, by seq modulo the size: the guard
+        # dates a command by the sample it answers (an answer to a sample no longer in it is far
+        # older than any budget), and its latency is taken against that sample's publication, a
+        # late command included (as the simulator does).
+        self._sample_times: list[tuple[int, float, float]] = [(-1, 0.0, 0.0)] * SAMPLE_TIMES
 
     def now(self) -> float:
         return time.perf_counter() - self._t0
@@ -143,7 +142,7 @@ class IoBridgeService(Service):
                 self.count("commands_rejected")
                 return
             if cmd.reply_to is not None:
-                seq, published = self._published_at[cmd.reply_to % SAMPLE_TIMES]
+                seq, _, published = self._sample_times[cmd.reply_to % SAMPLE_TIMES]
                 if seq == cmd.reply_to:
                     self.latency.add(received - published)
             if cmd.reply_to is not None and cmd.reply_to < self._seq and self.guard.armed:
@@ -163,7 +162,7 @@ class IoBridgeService(Service):
         """When sample ``seq`` was read (None for none; -inf if it is no longer known: stale)."""
         if seq is None:
             return None
-        known, t = self._sample_times[seq % SAMPLE_TIMES]
+        known, t, _ = self._sample_times[seq % SAMPLE_TIMES]
         return t if known == seq else -math.inf
 
     def _cmd_arm(self, req: Request):
@@ -234,8 +233,7 @@ class IoBridgeService(Service):
                 applied_sol_y=sol_y, applied_sol_z=sol_z, applied_reply_to=reply_to, armed=armed,
                 tripped=tripped,
             )
-            self._sample_times[self._seq % SAMPLE_TIMES] = (self._seq, t)
-            self._published_at[self._seq % SAMPLE_TIMES] = (self._seq, time.perf_counter())
+            self._sample_times[self._seq % SAMPLE_TIMES] = (self._seq, t, time.perf_counter())
         self.publish(self.keys.sensor_raw, sample)
         self.count("samples")
 
