@@ -279,18 +279,16 @@ class Trace:
                 if st.latched and math.isnan(self.latched_at):
                     self.latched_at = st.t - self.t0
                 self.dof_set = max(self.dof_set, st.dof_set)
+            elif self.t0 is not None and not st.done and not self.done.is_set():
+                if self.idle_since is None:
+                    self.idle_since = st.t
+                self.closing_lost = (self.t_last - self.t0 >= self.duration_s - 0.5
+                                     or st.t - self.idle_since >= IDLE_ENDS_RUN_S)
         if st.done:
             self.note = st.note
             self.done.set()
-        elif st.mode == "idle" and self.t0 is not None and not self.done.is_set():
-            with self.lock:
-                if self.idle_since is None:
-                    self.idle_since = st.t
-                ended = (self.t_last - self.t0 >= self.duration_s - 0.5
-                         or st.t - self.idle_since >= IDLE_ENDS_RUN_S)
-            if ended:
-                self.closing_lost = True
-                self.done.set()
+        elif self.closing_lost:
+            self.done.set()
 
     def run_time(self, st: ControlStatus | None) -> float | None:
         """Time into the run of ``st`` [s], or None before the run's first sample."""
