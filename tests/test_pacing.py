@@ -138,3 +138,13 @@ def test_an_unknown_method_is_rejected(method):
 def test_a_tail_outside_its_bounds_is_rejected(tail):
     with pytest.raises(ValueError, match="spin_tail_s"):
         Pacer("spin", tail)
+
+
+def test_a_sleep_that_reports_a_stop_ends_a_spin_at_once():
+    import threading
+
+    stop = threading.Event()
+    stop.set()
+    started = time.perf_counter()
+    Pacer("spin", 1e-4, sleep=stop.wait).wait_until(started + 0.2)
+    assert time.perf_counter() - started < 0.05

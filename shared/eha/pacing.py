@@ -65,9 +65,10 @@ class Pacer:
     sleep : callable, optional
         What sleeps for a duration in ``sleep`` and in the coarse part of
         ``spin`` (default :func:`time.sleep`). The io-bridge passes its stop
-        event's ``wait``, so a stop request ends the wait; such a callable may
-        return before the deadline, which the pacer then does too (``sleep``) or
-        makes up by spinning (``spin``).
+        event's ``wait``, so a stop request ends the wait: a return value of
+        True (``Event.wait`` once the event is set) ends the wait at once, in
+        ``spin`` too. Another early return is made up by spinning (``spin``),
+        or returned as it is (``sleep``, as the loops always did).
     clock : callable, optional
         The clock of the deadlines (default :func:`time.perf_counter`); a
         different one is for tests of ``sleep`` and ``spin`` only: ``timerfd``
@@ -170,8 +171,8 @@ class Pacer:
             self._sleep(delay)
         elif self.method == "spin":
             coarse = delay - self.spin_tail_s
-            if coarse > 0:
-                self._sleep(coarse)
+            if coarse > 0 and self._sleep(coarse) is True:
+                return  # stopped: spinning out a long period would only delay the stop
             clock = self._clock
             while clock() < deadline:
                 pass
