@@ -148,3 +148,146 @@ def test_a_sleep_that_reports_a_stop_ends_a_spin_at_once():
     started = time.perf_counter()
     Pacer("spin", 1e-4, sleep=stop.wait).wait_until(started + 0.2)
     assert time.perf_counter() - started < 0.05
+
+
+# -- the actuator side's loops, paced by their settings ----------------------------------------
+
+class _Bus:
+    """Stands in for a service's Zenoh session: publishers count ``(key, payload)``."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+
+    def declare_publisher(self, key, **_):
+        bus = self
+
+        class Publisher:
+            def put(self, payload):
+                bus.sent.append((key, bytes(payload)))
+
+        return Publisher()
+
+
+def _timerfds() -> int:
+    return sum(os.readlink(f"/proc/self/fd/{fd}") == "anon_inode:[timerfd]" for fd in os.listdir("/proc/self/fd")
+               if os.path.exists(f"/proc/self/fd/{fd}"))
+
+
+class _Recording(Pacer):
+    made: list[tuple[str, float]] = []
+
+    def __init__(self, method, spin_tail_s, **kw):
+        super().__init__(method, spin_tail_s, **kw)
+        self.made.append((method, spin_tail_s))
+
+
+def _run_for(service, bus: _Bus, seconds: float) -> tuple[int, float, int, float]:
+    """Run ``service.run`` in a thread for ``seconds`` from its second sample (the first step compiled).
+
+    Returns the samples published in that window, its wall time, the timerfds open
+    during it, and how long the loop took to end once stopped.
+    """
+    import threading
+
+    def published() -> int:
+        return sum(key == service.keys.sensor_raw for key, _ in list(bus.sent))
+
+    thread = threading.Thread(target=service.run, daemon=True)
+    thread.start()
+    give_up = time.monotonic() + 60
+    while published() < 2 and time.monotonic() < give_up:
+        time.sleep(0.005)
+    first, started = published(), time.perf_counter()
+    time.sleep(seconds)
+    during = _timerfds() if sys.platform.startswith("linux") else 0
+    samples, wall = published() - first, time.perf_counter() - started
+    stopped = time.perf_counter()
+    service.stop_event.set()
+    thread.join(5.0)
+    assert not thread.is_alive()
+    return samples, wall, during, time.perf_counter() - stopped
+
+
+PACINGS = [("sleep", 1e-4), ("spin", 2e-4), pytest.param("timerfd", 1e-4, marks=linux_only)]
+
+
+@pytest.mark.parametrize(("pacing", "tail"), PACINGS)
+def test_the_simulator_keeps_real_time_with_each_pacing(monkeypatch, pacing, tail):
+    from eha.services.simulator import service as simulator
+    from eha.services.simulator.service import SimulatorService, SimulatorSettings
+
+    monkeypatch.setattr(simulator, "Pacer", _Recording)
+    _Recording.made = []
+    before = _timerfds() if sys.platform.startswith("linux") else 0
+    bus = _Bus()
+    sim = SimulatorService(SimulatorSettings(timing="realtime", rate_hz=1000.0, pacing=pacing, spin_tail_s=tail), bus)
+    samples, wall, during, _ = _run_for(sim, bus, 0.3)
+    assert _Recording.made == [(pacing, tail)]
+    # Running, and never ahead of the wall clock by more than the catch-up the overrun slack allows
+    # (50 samples; a pacer that did not wait would publish thousands).
+    assert 30 <= samples <= wall * 1000 + 0.05 * 1000 + 2
+    if sys.platform.startswith("linux"):
+        assert during == before + (pacing == "timerfd")  # the loop's own timerfd, only for timerfd
+        assert _timerfds() == before  # closed when the loop ended
+
+
+@pytest.mark.parametrize(("pacing", "tail"), PACINGS)
+def test_the_io_bridge_keeps_its_rate_with_each_pacing(monkeypatch, pacing, tail):
+    from eha.services.io_bridge import service as io_bridge
+    from eha.services.io_bridge.service import IoBridgeService, IoBridgeSettings
+
+    monkeypatch.setattr(io_bridge, "Pacer", _Recording)
+    _Recording.made = []
+    before = _timerfds() if sys.platform.startswith("linux") else 0
+    bus = _Bus()
+    bridge = IoBridgeService(IoBridgeSettings(fake={"source": "static", "realtime": False}, rate_hz=200.0,
+                                              pacing=pacing, spin_tail_s=tail), bus)
+    bridge.hw.configure()
+    bridge.hw.activate()
+    try:
+        samples, wall, during, _ = _run_for(bridge, bus, 0.3)
+    finally:
+        bridge.hw.deactivate()
+        bridge.hw.close()
+    assert _Recording.made == [(pacing, tail)]
+    assert 10 <= samples <= wall * 200 + 0.05 * 200 + 2
+    if sys.platform.startswith("linux"):
+        assert during == before + (pacing == "timerfd")
+        assert _timerfds() == before
+
+
+@pytest.mark.parametrize("pacing", ["sleep", "spin"])
+def test_a_stop_ends_the_io_bridges_wait_as_before(pacing):
+    """sleep (and spin's coarse part) wait on the stop event: a 1 Hz bridge stops at once, not at its deadline."""
+    from eha.services.io_bridge.service import IoBridgeService, IoBridgeSettings
+
+    bus = _Bus()
+    bridge = IoBridgeService(IoBridgeSettings(fake={"source": "static", "realtime": False}, rate_hz=1.0,
+                                              pacing=pacing), bus)
+    bridge.hw.configure()
+    bridge.hw.activate()
+    try:
+        *_, to_stop = _run_for(bridge, bus, 0.1)  # stopped 0.1 s into a 1 s wait
+    finally:
+        bridge.hw.deactivate()
+        bridge.hw.close()
+    assert to_stop < 0.4
+
+
+@pytest.mark.parametrize("settings", ["simulator", "io_bridge"])
+def test_pacing_settings_default_to_sleep_and_reject_bad_values(settings):
+    from pydantic import ValidationError
+
+    if settings == "simulator":
+        from eha.services.simulator.service import SimulatorSettings as cls
+    else:
+        from eha.services.io_bridge.service import IoBridgeSettings as cls
+    default = cls()
+    assert (default.pacing, default.spin_tail_s) == ("sleep", 1e-4)
+    assert cls(pacing="timerfd", spin_tail_s=0.0).pacing == "timerfd"
+    assert cls(pacing="spin", spin_tail_s=MAX_SPIN_TAIL_S).spin_tail_s == MAX_SPIN_TAIL_S
+    for bad in ({"pacing": "busy"}, {"pacing": "Sleep"}, {"spin_tail_s": -1e-6}, {"spin_tail_s": 6e-4},
+                {"spin_tail_s": float("nan")}, {"pacer": "spin"}):
+        with pytest.raises(ValidationError):
+            cls(**bad)
+

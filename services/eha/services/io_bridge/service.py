@@ -46,6 +46,7 @@ from eha.hardware.interface import (
 from eha.hardware.motor import MotorStage
 from eha.hardware.scaling import TransducerChain
 from eha.messages import ActuatorCommand, ActuatorState, Request, SensorSample
+from eha.pacing import MAX_SPIN_TAIL_S, Pacer
 from eha.safety import CommandGuard, GuardSettings
 from eha.service import Service, service_main
 from eha.settings import ServiceSettings
@@ -75,6 +76,11 @@ class IoBridgeSettings(ServiceSettings):
     guard: GuardSettings = Field(default_factory=GuardSettings)
     state_every: int = Field(default=1, ge=1, description="publish actuator/state every n samples")
     overrun_slack_s: float = Field(default=0.05, gt=0, description="restart the schedule after a stall this long")
+    pacing: Literal["sleep", "spin", "timerfd"] = Field(
+        default="sleep", description="how the loop waits for its deadline (eha.pacing; "
+        "docs/architecture.md, 'Pacing of the actuator side')")
+    spin_tail_s: float = Field(default=1e-4, ge=0, le=MAX_SPIN_TAIL_S,
+                               description="pacing=spin: the busy-waited end of each wait [s]")
 
     def hardware_settings(self) -> HardwareSettings:
         return HardwareSettings(
@@ -272,6 +278,12 @@ class IoBridgeService(Service):
             ))
 
     def run(self) -> None:
+        # The stop event's wait sleeps in sleep (and in spin's coarse part), so a stop ends the wait;
+        # a timerfd wait ends at its deadline, at most one period later. Closed when the loop ends.
+        with Pacer(self.cfg.pacing, self.cfg.spin_tail_s, sleep=self.stop_event.wait) as pacer:
+            self._loop(pacer)
+
+    def _loop(self, pacer: Pacer) -> None:
         self._t0 = time.perf_counter()
         next_deadline = self._t0
         while not self.stop_event.is_set():
@@ -279,9 +291,10 @@ class IoBridgeService(Service):
             # Absolute deadlines: sleep jitter does not accumulate; after a stall longer
             # than the slack the schedule restarts instead of racing to catch up.
             next_deadline += self.dt
-            delay = next_deadline - time.perf_counter()
+            now = time.perf_counter()
+            delay = next_deadline - now
             if delay > 0:
-                self.stop_event.wait(delay)
+                pacer.wait_until(next_deadline, now)
             elif delay < -self.cfg.overrun_slack_s:
                 self.count("overruns")
                 next_deadline = time.perf_counter()

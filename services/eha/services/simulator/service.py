@@ -50,6 +50,7 @@ import numpy as np
 from pydantic import Field
 
 from eha.messages import ActuatorCommand, ActuatorState, PlantTruth, Request, SensorSample
+from eha.pacing import MAX_SPIN_TAIL_S, Pacer
 from eha.plant import EHAPlant, PlantParams, SensorConfig, SensorModel
 from eha.plant.truth import TruthPlant, sample_truth
 from eha.safety import CommandGuard, GuardSettings
@@ -74,6 +75,11 @@ class SimulatorSettings(ServiceSettings):
     truth_every: int = Field(default=10, ge=1, description="publish sim/truth every n samples")
     state_every: int = Field(default=10, ge=1, description="publish actuator/state every n samples")
     overrun_slack_s: float = Field(default=0.05, gt=0, description="restart the schedule after a stall this long")
+    pacing: Literal["sleep", "spin", "timerfd"] = Field(
+        default="sleep", description="how the loop waits for its deadline (eha.pacing; "
+        "docs/architecture.md, 'Pacing of the actuator side')")
+    spin_tail_s: float = Field(default=1e-4, ge=0, le=MAX_SPIN_TAIL_S,
+                               description="pacing=spin: the busy-waited end of each wait [s]")
 
 
 class SimulatorService(Service):
@@ -254,6 +260,11 @@ class SimulatorService(Service):
         )
 
     def run(self) -> None:
+        # Built here, not in __init__: the timerfd is the loop thread's, closed when the loop ends.
+        with Pacer(self.cfg.pacing, self.cfg.spin_tail_s) as pacer:
+            self._loop(pacer)
+
+    def _loop(self, pacer: Pacer) -> None:
         timing = self.cfg.timing
         next_deadline = time.perf_counter()
         hops = self.hops
@@ -290,7 +301,8 @@ class SimulatorService(Service):
                 # longer than the slack the schedule restarts instead of racing to catch up.
                 # (Disarmed, lock-step has nobody to wait for: it keeps real time rather than spin.)
                 next_deadline += self.dt
-                delay = next_deadline - time.perf_counter()
+                now = time.perf_counter()
+                delay = next_deadline - now
                 # Past the deadline before sleeping: this period went to the simulator itself
                 # (its own step and publishing, or the scheduler), the controller had no time.
                 behind = timing in ("realtime", "paced") and delay <= 0
@@ -301,7 +313,7 @@ class SimulatorService(Service):
                     if in_run:  # a share of the run's periods (armed_steps), as eha up reports it
                         self.count("behind_real_time")
                 if delay > 0:
-                    time.sleep(delay)
+                    pacer.wait_until(next_deadline, now)
                 elif behind and timing == "realtime":
                     # The simulator itself is late: the controller is still owed its period.
                     # Wait up to one period (wall time) for the answer to k rather than step at
