@@ -26,8 +26,8 @@ process, released after each period's work and doing US µs of CPU work, as a
 composed controller's thread answers the sample: its release → done time shows
 what a busy-wait holding the interpreter costs it.
 
-Each method runs ``--seconds`` in all, in ``--rounds`` interleaved slices, so a
-drifting machine load hits all methods alike. Printed per method: the wake-up
+Each method runs ``--seconds`` in all, in ``--rounds`` interleaved slices (each
+round's order rotated by one), so a drifting machine load hits all methods alike. Printed per method: the wake-up
 lateness after the deadline (p50 / p99 / p99.9 µs; a period whose work already
 ran past the deadline counts with its lateness, without a wait), the share of
 periods woken more than 100 µs and 500 µs late, the schedule restarts, the
@@ -144,7 +144,7 @@ def run_slice(pacer, seconds: float, rate: float, work: int, companion: Companio
         finally:
             libc.prctl(_PR_SET_TIMERSLACK, previous, 0, 0, 0)
     dt = 1.0 / rate
-    n = int(seconds * rate)
+    n = round(seconds * rate)
     late = np.empty(n)
     restarts = 0
     if companion is not None:
@@ -209,8 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         companion = Companion(companion_work) if args.thread_work_us > 0 else None
         pacers = {label: Pacer(method, tail) for label, method, tail, _ in methods}
         try:
-            for _ in range(args.rounds):
-                for label, _, _, slack_ns in methods:
+            for r in range(args.rounds):
+                # Each round starts one method later: no method is always the one after the baseline.
+                for label, _, _, slack_ns in methods[r % len(methods):] + methods[:r % len(methods)]:
                     results[label].append(run_slice(pacers[label], args.seconds / args.rounds, args.rate, work,
                                                     companion, slack_ns))
         finally:
