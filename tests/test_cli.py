@@ -94,6 +94,8 @@ def test_up_needs_simulator_and_controller(nobody):
     result = runner.invoke(app, nobody + ["up", "--services", "simulator"])
     assert result.exit_code == 2 and "controller" in result.output
     assert runner.invoke(app, nobody + ["up", "--timing", "sometimes"]).exit_code != 0
+    bad_pacing = runner.invoke(app, nobody + ["up", "--pacing", "hope"])
+    assert bad_pacing.exit_code == 2 and "pacing must be sleep, spin or timerfd" in bad_pacing.output
 
 
 def test_fault_schedule_parsing():

@@ -504,6 +504,8 @@ def up(
     controller: str = typer.Option("ftc", help="pid | fopid | ftc (healthy/faulty FOPIDs blended by the DoF)"),
     timing: str = typer.Option("paced", help="simulator timing: paced (waits for each command, never ahead of the wall clock) | realtime (the wall clock rules; a late command is held) | lockstep | free"),
     rate: float = typer.Option(1000.0, min=10.0, max=5000.0, help="sample rate [Hz]"),
+    pacing: str = typer.Option("sleep", help="how the simulator waits for each deadline: sleep | spin | timerfd "
+                                             "(docs/architecture.md, 'Pacing of the actuator side')"),
     load: float = typer.Option(0.0, min=0.0, max=367.0, help="load mass [kg]"),
     seed: int = typer.Option(0, min=0, help="sensor noise seed"),
     plant: str = typer.Option("design", help="simulated plant: design (the identified model) | truth "
@@ -542,6 +544,8 @@ def up(
         raise typer.BadParameter("plant must be design or truth")
     if compose not in ("fast-loop", "none", "all"):
         raise typer.BadParameter("compose must be fast-loop, none or all")
+    if pacing not in ("sleep", "spin", "timerfd"):
+        raise typer.BadParameter("pacing must be sleep, spin or timerfd")
     if not fault and not healthy:
         fault = ["30:leakage=7"]
     schedule = sorted(parse_fault(f) for f in fault or [])
@@ -583,7 +587,8 @@ def up(
     # Scoped (simulator:...) so that a process composing several services applies them to the simulator only.
     common += ["--set", f"simulator:timing={timing}", "--set", f"simulator:rate_hz={rate}",
                "--set", f"simulator:seed={seed}", "--set", f"simulator:plant_model={plant}",
-               "--set", f"simulator:truth_seed={plant_seed}", "--set", f"dashboard:http={dashboard_listen}"]
+               "--set", f"simulator:truth_seed={plant_seed}", "--set", f"simulator:pacing={pacing}",
+               "--set", f"dashboard:http={dashboard_listen}"]
     procs: dict[str, subprocess.Popen] = {}
     trace = Trace(fault_at=fault_at)
     decoder = Decoder()
