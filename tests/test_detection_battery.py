@@ -19,6 +19,7 @@ from eha.detection.battery import (
     true_leak,
 )
 from eha.detection.flow_balance import (
+    AIR_FRACTION_MAX,
     CommissioningError,
     FlowBalance,
     FlowBalanceSettings,
@@ -103,6 +104,10 @@ def test_commissioning_learns_the_rig_and_refuses_a_growing_leak():
     assert st.k_cross_lam >= 0.0 and st.k_case >= 0.0 and 0.0 < lost_7mpa < 1.5
     assert st.max_window_s > st.window_s
     assert "held out (leave one record out)" in model.source
+    # decisions with their uncertainty: the leak's confidence interval, and the air the fit
+    # cannot resolve (up to the plausible 0.5 %) around the bulk-modulus band
+    assert model.leak_ci_z == 2.0 and model.beta_ci_z == 2.0
+    assert st.air_uncertainty == AIR_FRACTION_MAX == 0.005
     # the same commissioning runs with a leak growing 0 -> 7 L/min over 300 s from their start
     # (up to 1.9 L/min at their end): refused, not absorbed into the healthy cross flow
     growing = [_record(CaseSpec(3, cls, j, "growing", 7.0, 0.0, 80.0, COMMISSION_SEED0 + 30 + j))

@@ -42,8 +42,10 @@ def beta_with_air(p, beta_l, air, n=1.2, p_atm=101325.0):
 
 
 def synthetic(k_l=0.0, beta=ST.beta_nominal, seconds=30.0, closed="a", seed=0, dp=1.5e6, p_ramp=0.0, air=0.0,
-              p_mean=2.5e6):
+              p_mean=2.5e6, q_noise=0.0):
     """A record that satisfies the closed-chamber balance: positions follow from the pumped volume.
+
+    ``q_noise``: standard deviation of a white flow disturbance per sample, m^3/s.
 
     With ``air`` the compressibility of each 1 ms step is taken at the step's mid pressure
     (a midpoint rule, independent of the library's closed-form integral)."""
@@ -60,13 +62,13 @@ def synthetic(k_l=0.0, beta=ST.beta_nominal, seconds=30.0, closed="a", seed=0, d
     else:
         p_b, p_a = p_base, p_base + dp
         area, vo, sign, pc = ST.A_b, ST.V_ob, -1.0, p_b
-    q_x = k_l * (dp / np.sqrt(np.sqrt(dp * dp + ST.dp_smooth ** 2)))
+    q_x = k_l * (dp / np.sqrt(np.sqrt(dp * dp + ST.dp_smooth ** 2))) + q_noise * rng.standard_normal(n)
     x = np.zeros(n)
     for k in range(n - 1):
         # A_a dx = dV_pumped - Q_x dt - (V/beta) dp   (A closed; B: V_b with the opposite sign)
         v = vo + sign * area * x[k]
         b_k = beta_with_air(0.5 * (pc[k] + pc[k + 1]), beta, air) if air else beta
-        x[k + 1] = x[k] + (vol[k] - q_x * DT - sign * v / b_k * (pc[k + 1] - pc[k])) / area
+        x[k + 1] = x[k] + (vol[k] - q_x[k] * DT - sign * v / b_k * (pc[k + 1] - pc[k])) / area
     sol_y = np.full(n, closed == "a")
     sol_z = np.full(n, closed == "b")
     return dict(u=u, sol_y=sol_y, sol_z=sol_z, x=x, p_a=p_a, p_b=p_b)
@@ -89,6 +91,9 @@ def test_bulk_modulus_is_estimated_when_pressure_moves():
     assert beta == pytest.approx(344.5e6, rel=0.1)
     assert max(abs(e.leak_lpm) for e in est) < 0.05
     assert all(e.beta_rel_se < 0.1 for e in est)
+    # where it was measured: the closed chamber's pressure, 2.5 +- 1 MPa
+    assert all(1.5e6 < e.beta_p < 3.5e6 for e in est)
+    assert np.median([e.beta_p for e in est]) == pytest.approx(2.5e6, rel=0.1)
 
 
 def test_without_pressure_excitation_beta_stays_nominal_and_is_flagged():
@@ -216,3 +221,79 @@ def test_default_plate_data_are_the_simulated_rig():
 def test_settings_refuse_unknown_keys():
     with pytest.raises(ValueError):
         FlowBalanceSettings(block=0.5)
+
+
+def test_leak_standard_error_matches_the_spread_over_noise_seeds():
+    # a white flow disturbance (independent between blocks, as the fit assumes) on a 1.2 L/min
+    # record: the reported SE of the last window's leak estimate against the spread of that
+    # estimate over 24 noise draws
+    k_l = 1.2 / 6e4 / np.sqrt(np.sqrt(ST.dp_ref ** 2 + ST.dp_smooth ** 2))
+    leaks, ses = [], []
+    for seed in range(24):
+        rec = synthetic(k_l, seconds=12.0, seed=seed, p_ramp=0.5e6, q_noise=2e-5)
+        last = flow_estimates(flow_blocks(**rec, dt=DT), ST)[-1]
+        assert last.ready
+        leaks.append(last.leak_lpm)
+        ses.append(last.leak_se_lpm)
+    spread = float(np.std(leaks, ddof=1))
+    assert 0.5 < float(np.median(ses)) / spread < 2.0
+    assert abs(float(np.mean(leaks)) - 1.2) < 3 * spread / np.sqrt(24) + 0.01
+
+
+def test_leak_decision_with_a_confidence_interval_is_three_way():
+    from eha.detection.flow_balance import UNCERTAIN, FlowEstimate
+
+    m = FlowBalanceModel(threshold_lpm=0.2, leak_ci_z=2.0)
+
+    def decide(leak, se):
+        return FlowDecision(m).update(FlowEstimate(1.0, leak, 0, 689e6, 0.01, 10, True, leak_se_lpm=se))
+
+    r = decide(0.5, 0.1)  # 0.3 .. 0.7: a leak
+    assert r.ready and r.detected and r.fault_type == "internal_leakage" and r.dof == pytest.approx(m.dof(0.5))
+    r = decide(0.05, 0.05)  # -0.05 .. 0.15: healthy, decided
+    assert r.ready and not r.detected and r.reason == ""
+    for leak, se in ((0.3, 0.1), (0.15, 0.05), (1.3, 0.6), (0.05, np.nan)):  # the interval contains 0.2
+        r = decide(leak, se)
+        assert not r.ready and not r.detected and r.reason == UNCERTAIN, (leak, se)
+    # without leak_ci_z the point estimate decides, as before
+    plain = FlowDecision(FlowBalanceModel(threshold_lpm=0.2))
+    assert plain.update(FlowEstimate(1.0, 0.3, 0, 689e6, 0.01, 10, True, leak_se_lpm=0.1)).detected
+
+
+def test_air_ambiguity_matches_a_hand_calculation():
+    from eha.detection.flow_balance import air_ambiguity
+
+    st = FlowBalanceSettings(air_uncertainty=0.005)
+    for p in (0.5e6, 1.0e6, 2.4e6, 6.0e6):
+        p_abs = p + 101325.0
+        by_hand = max(0.005 * (101325.0 / p_abs) ** (1 / n) / (n * p_abs) for n in np.linspace(1.0, 1.4, 9))
+        assert air_ambiguity(p, st) == pytest.approx(by_hand * st.beta_nominal, rel=1e-12)
+    # the share falls with pressure, and is 0 without an air uncertainty
+    shares = air_ambiguity(np.linspace(0.2e6, 7e6, 50), st)
+    assert np.all(np.diff(shares) < 0)
+    assert air_ambiguity(1e6, FlowBalanceSettings()) == 0.0
+
+
+def test_bulk_modulus_band_is_widened_by_the_air_a_low_pressure_estimate_cannot_exclude():
+    from eha.detection.flow_balance import FlowEstimate, air_ambiguity
+
+    st = FlowBalanceSettings(air_uncertainty=0.005)
+    m = FlowBalanceModel(settings=st, threshold_lpm=0.2, beta_band=(600e6, 800e6), beta_points=2, beta_ci_z=2.0)
+
+    def decide(beta, p):
+        d = FlowDecision(m)
+        for t in (1.0, 1.5):
+            r = d.update(FlowEstimate(t, 0.0, 0, beta, 0.01, 10, True, leak_se_lpm=0.01, beta_p=p))
+        return r
+
+    # 450 MPa is outside the band, but at 0.8 MPa up to 0.5 % air would soften the liquid further
+    assert 1.0 + air_ambiguity(0.8e6, st) > 600 / 450 * 1.02
+    assert not decide(450e6, 0.8e6).detected
+    r = decide(450e6, 5e6)  # at 5 MPa the air adds 3 %: a bulk-modulus change
+    assert r.detected and r.fault_type == "bulk_modulus"
+    # without the air uncertainty the point of the band decides, whatever the pressure
+    plain = FlowBalanceModel(threshold_lpm=0.2, beta_band=(600e6, 800e6), beta_points=2, beta_ci_z=2.0)
+    d = FlowDecision(plain)
+    for t in (1.0, 1.5):
+        r = d.update(FlowEstimate(t, 0.0, 0, 450e6, 0.01, 10, True, leak_se_lpm=0.01, beta_p=0.8e6))
+    assert r.detected and r.fault_type == "bulk_modulus"

@@ -135,6 +135,10 @@ class FlowBalanceSettings(BaseModel):
         0.0, ge=0, le=0.05, description="entrained air volume fraction at 1 atm (commissioning); its "
         "compressibility, large at low pressure, is subtracted from the balance")
     air_polytropic: float = Field(1.2, ge=1.0, le=1.4, description="polytropic exponent of the entrained air")
+    air_uncertainty: float = Field(
+        0.0, ge=0, le=0.05, description="how far the true entrained-air fraction may be from air_fraction: the "
+        "healthy bulk-modulus band is widened by the compressibility this much air adds at the pressure of "
+        "each estimate (commissioning: AIR_FRACTION_MAX, since the fit cannot pin the air down); 0: off")
 
     @classmethod
     def from_plant(cls, params, **overrides) -> FlowBalanceSettings:
@@ -174,6 +178,9 @@ class FlowBalanceModel(BaseModel):
     beta_points: PositiveInt = Field(12, description="the bulk modulus is the median of this many recent estimates")
     beta_ci_z: float = Field(
         0.0, ge=0, description="a bulk-modulus change needs median * (1 +- z * median rel. SE) outside beta_band")
+    leak_ci_z: float = Field(
+        0.0, ge=0, description="a leak needs leak - z * SE above threshold_lpm, health leak + z * SE at or below "
+        "it; a window between the two is not decidable; 0: the point estimate decides")
 
     @model_validator(mode="after")
     def _check(self):
@@ -216,14 +223,24 @@ REASONS = ("", "port open or valve settling", "warming up", "closed chamber at c
            "closed chamber at relief pressure", "too little pressure across the piston (a leak would pass almost no flow)")
 
 
+#: Why a ready estimate is not decided (``leak_ci_z``).
+UNCERTAIN = "leak estimate too uncertain (its confidence interval contains the threshold)"
+
+
 class FlowDecision:
     """Leak / bulk-modulus decision over the stream of :class:`FlowEstimate`.
 
-    A leak is detected when the leak estimate exceeds ``threshold_lpm``; its
-    DoF is the model's table.  Otherwise, a bulk-modulus change is reported
+    A leak is detected when the leak estimate, less ``leak_ci_z`` standard
+    errors, exceeds ``threshold_lpm``; its DoF is the model's table (of the
+    estimate).  A window whose confidence interval contains the threshold
+    cannot tell a leak from none and is not decided (the healthy band was set on
+    well-excited commissioning windows; a window with few or ill-fitting
+    equations has a wider interval than those).  Otherwise, a bulk-modulus change is reported
     when the median of the last ``beta_points`` well-excited bulk-modulus
     estimates leaves ``beta_band`` (its DoF is 0: the arbiter's faulty
-    controller is for leakage).  The same object serves the batch form
+    controller is for leakage).  With ``air_uncertainty`` in the settings both
+    edges of the band are widened by the factor ``1 + air_ambiguity`` at the
+    median pressure of those estimates.  The same object serves the batch form
     (:meth:`run`) and the stream (:meth:`update`).
     """
 
@@ -237,18 +254,25 @@ class FlowDecision:
     def update(self, est: FlowEstimate) -> FlowDecisionResult:
         m = self.model
         if est.ready and np.isfinite(est.beta) and est.beta_rel_se <= m.beta_max_rel_se:
-            self._betas.append((est.beta, est.beta_rel_se))
+            self._betas.append((est.beta, est.beta_rel_se, est.beta_p))
         enough = len(self._betas) >= max(1, m.beta_points // 2)
-        beta = float(np.median([b for b, _ in self._betas])) if enough else np.nan
-        se = float(np.median([e for _, e in self._betas])) if enough else np.inf
+        beta = float(np.median([b[0] for b in self._betas])) if enough else np.nan
+        se = float(np.median([b[1] for b in self._betas])) if enough else np.inf
         if not est.ready:
             return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False,
                                       est.reason or "not enough valid blocks")
+        half = m.leak_ci_z * est.leak_se_lpm if m.leak_ci_z > 0.0 else 0.0
+        if not (est.leak_lpm - half > m.threshold_lpm or est.leak_lpm + half <= m.threshold_lpm):
+            return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False, UNCERTAIN)
         if est.leak_lpm > m.threshold_lpm:
             conf = float(min(1.0, 1.0 - m.threshold_lpm / est.leak_lpm))
             return FlowDecisionResult(est.t, float(m.dof(est.leak_lpm)), True, "internal_leakage", conf,
                                       est.leak_lpm, beta, True)
         lo, hi = m.beta_band
+        if m.settings.air_uncertainty > 0.0 and enough:
+            ps = [b[2] for b in self._betas if np.isfinite(b[2])]
+            widen = 1.0 + float(air_ambiguity(float(np.median(ps)) if ps else 0.0, m.settings))
+            lo, hi = lo / widen, hi * widen
         ci = m.beta_ci_z * se
         if np.isfinite(beta) and (beta * (1.0 - ci) > hi or beta * (1.0 + ci) < lo):
             ratio = beta / hi if beta > hi else lo / beta
@@ -276,6 +300,7 @@ class FlowBlocks:
     b_ok: np.ndarray
     a_why: np.ndarray | None = None  # REASONS code per block (0: valid)
     b_why: np.ndarray | None = None
+    p: np.ndarray | None = None  # mean p_a, p_b per block (Pa), shape (n, 2)
 
 
 @dataclass(frozen=True)
@@ -291,6 +316,8 @@ class FlowEstimate:
     rows: int
     ready: bool
     reason: str = ""  # the commonest rejection in the window when not ready
+    leak_se_lpm: float = np.nan  # standard error of leak_lpm (from the window fit's residuals)
+    beta_p: float = np.nan  # closed-chamber pressure at which beta was measured (|c|-weighted mean), Pa
 
 
 def _ssqrt(dp, dp_s):
@@ -370,6 +397,27 @@ def _air_volume(p0, p1, st: FlowBalanceSettings):
     return r0 - r1
 
 
+#: Upper end of the plausible entrained-air fraction at 1 atm (``docs/model.md``: 0-0.5 % by volume;
+#: Gholizadeh, Burton & Schoenau 2011).
+AIR_FRACTION_MAX = 0.005
+
+
+def air_ambiguity(p, st: FlowBalanceSettings):
+    """Relative compressibility that ``st.air_uncertainty`` of entrained air adds at gauge pressure ``p``.
+
+    The air's compressibility ``X0 (p_atm / p_abs)^(1/n) / (n p_abs)`` (:func:`_air_volume`)
+    over the liquid's ``1 / beta_nominal``, at the largest over polytropic exponents
+    ``n`` in 1.0-1.4 (``docs/model.md``).  It falls with pressure: 0.5 % air adds 114 %
+    at 0.5 MPa, 40 % at 1 MPa and 10 % at 2.4 MPa to a 689 MPa liquid.  A bulk-modulus
+    estimate within that factor of the healthy band cannot be told from air the
+    commissioning fit did not resolve.
+    """
+    ns = np.linspace(1.0, 1.4, 9)
+    p_abs = np.maximum(np.asarray(p, dtype=np.float64) + P_ATM, 0.2 * P_ATM)[..., None]
+    comp = st.air_uncertainty * (P_ATM / p_abs) ** (1.0 / ns) / (ns * p_abs)
+    return comp.max(axis=-1) * st.beta_nominal
+
+
 def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z, since_start):
     """The two equations of the block of samples ``i0 .. i0 + n`` (arrays indexed from 0)."""
     i1 = i0 + n
@@ -405,48 +453,56 @@ def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z,
         # the entrained air's share of the compressed volume is known from commissioning
         y = (y[0] - st.air_fraction * v_a * _air_volume(p_a[i0], p_a[i1], st) / T,
              y[1] + st.air_fraction * v_b * _air_volume(p_b[i0], p_b[i1], st) / T)
-    return y, s, c, a_why == 0, b_why == 0, a_why, b_why
+    return y, s, c, a_why == 0, b_why == 0, a_why, b_why, (float(p_a[i0:i1].mean()), float(p_b[i0:i1].mean()))
 
 
-def _fit(y, s, c, ok, st: FlowBalanceSettings):
+def _fit(y, s, c, ok, st: FlowBalanceSettings, p=None):
     """Least squares of ``y = K s + g c`` over the valid equations, ``g = 1/beta`` pulled to nominal.
 
-    Returns ``(K, beta, rows, beta_rel_se)``: ``beta_rel_se`` is the standard
+    Returns ``(K, beta, rows, beta_rel_se, k_se, beta_p)``: ``beta_rel_se`` is the standard
     error of ``g`` relative to ``g`` (inf when the window has no pressure
-    excitation), so that a bulk-modulus decision can ignore poorly excited windows.
+    excitation), so that a bulk-modulus decision can ignore poorly excited windows;
+    ``k_se`` is the standard error of ``K``, so that a leak decision can ignore an
+    estimate too uncertain to tell a leak from none; ``beta_p`` is the mean pressure
+    ``p`` (per block and chamber) of the valid equations, weighted by their ``|c|``:
+    where the bulk modulus was measured.
     """
     yv, sv, cv = y[ok], np.broadcast_to(s[:, None], ok.shape)[ok], c[ok]
     rows = int(yv.size)
     if rows < st.min_rows:
-        return np.nan, np.nan, rows, np.inf
+        return np.nan, np.nan, rows, np.inf, np.inf, np.nan
     g0 = 1.0 / st.beta_nominal
     lam = st.beta_prior * (cv @ cv) + 1e-300
     m = np.array([[sv @ sv, sv @ cv], [sv @ cv, cv @ cv + lam]])
     rhs = np.array([sv @ yv, cv @ yv + lam * g0])
     det = m[0, 0] * m[1, 1] - m[0, 1] ** 2
     if not np.isfinite(m).all() or det <= 1e-12 * (m[0, 0] * m[1, 1] + 1e-300):
-        return np.nan, np.nan, rows, np.inf
+        return np.nan, np.nan, rows, np.inf, np.inf, np.nan
     k, g = np.linalg.solve(m, rhs)
     resid = yv - k * sv - g * cv
     sigma2 = (resid @ resid) / max(rows - 2, 1)
     rel_se = float(np.sqrt(sigma2 * m[0, 0] / det) / abs(g)) if g != 0 else np.inf
+    k_se = float(np.sqrt(sigma2 * m[1, 1] / det))
+    w = np.abs(cv)
+    beta_p = float((w @ p[ok]) / w.sum()) if p is not None and w.sum() > 0 else np.nan
     corr = abs(sv @ cv) / np.sqrt((sv @ sv) * (cv @ cv) + 1e-300)
     if corr > st.max_corr:
-        return np.nan, np.nan, -rows, np.inf  # negative rows: valid equations, but not separable
-    return float(k), (float(1.0 / g) if g > 0 else np.inf), rows, rel_se
+        return np.nan, np.nan, -rows, np.inf, np.inf, np.nan  # negative rows: valid equations, not separable
+    return float(k), (float(1.0 / g) if g > 0 else np.inf), rows, rel_se, k_se, beta_p
 
 
-def _window_fit(y, s, c, ok, why, st):
+def _window_fit(y, s, c, ok, why, st, p=None):
     """Fit over the newest ``window_blocks`` blocks, extended back (up to all given) while too few are valid."""
     w = st.window_blocks()
     n = y.shape[0]
     lo = max(0, n - w)
     while lo > 0 and int(ok[lo:].sum()) < st.min_rows:
         lo -= 1
-    fit = _fit(y[lo:], s[lo:], c[lo:], ok[lo:], st)
+    fit = _fit(y[lo:], s[lo:], c[lo:], ok[lo:], st, None if p is None else p[lo:])
     reason = ""
     if fit[2] < 0:
-        return (np.nan, np.nan, -fit[2], np.inf), "leak and bulk modulus not separable (too little pressure motion)"
+        return ((np.nan, np.nan, -fit[2], np.inf, np.inf, np.nan),
+                "leak and bulk modulus not separable (too little pressure motion)")
     if fit[2] < st.min_rows or not np.isfinite(fit[0]):
         # A block's reason is its closed chamber's (charge or relief pressure, warming up) rather
         # than "port open" of the other, which is the normal state of the other chamber.
@@ -458,13 +514,14 @@ def _window_fit(y, s, c, ok, why, st):
 
 
 def _estimate(t, fit, full, st, reason=""):
-    k, beta, rows, rel_se = fit
+    k, beta, rows, rel_se, k_se, beta_p = fit
     ready = bool(full and rows >= st.min_rows and np.isfinite(k))
     if not full:
         reason = "warming up"
-    leak = float(k * np.sqrt(np.sqrt(st.dp_ref ** 2 + st.dp_smooth ** 2)) * M3S_TO_LPM) if np.isfinite(k) else np.nan
+    to_lpm = np.sqrt(np.sqrt(st.dp_ref ** 2 + st.dp_smooth ** 2)) * M3S_TO_LPM
+    leak = float(k * to_lpm) if np.isfinite(k) else np.nan
     return FlowEstimate(t=float(t), leak_lpm=leak, k_l=k, beta=beta, beta_rel_se=rel_se, rows=rows, ready=ready,
-                        reason="" if ready else reason)
+                        reason="" if ready else reason, leak_se_lpm=float(k_se * to_lpm), beta_p=beta_p)
 
 
 def flow_blocks(u, sol_y, sol_z, x, p_a, p_b, dt, settings=FlowBalanceSettings(), t0=0.0) -> FlowBlocks:
@@ -496,11 +553,12 @@ def flow_blocks(u, sol_y, sol_z, x, p_a, p_b, dt, settings=FlowBalanceSettings()
     last_z = np.maximum.accumulate(np.where(np.r_[True, sol_z[1:] != sol_z[:-1]], idx, 0))
     rows = [_block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st,
                         _since(i0, last_y[i0]), _since(i0, last_z[i0]), i0) for i0 in range(0, nb * n, n)]
-    y, s, c, a_ok, b_ok, a_why, b_why = (list(col) for col in zip(*rows)) if rows else ([],) * 7
+    y, s, c, a_ok, b_ok, a_why, b_why, pm = (list(col) for col in zip(*rows)) if rows else ([],) * 8
     return FlowBlocks(t=t0 + (np.arange(nb) + 1) * n * dt, y=np.asarray(y, dtype=np.float64).reshape(-1, 2),
                       s=np.asarray(s, dtype=np.float64), c=np.asarray(c, dtype=np.float64).reshape(-1, 2),
                       a_ok=np.asarray(a_ok, dtype=bool), b_ok=np.asarray(b_ok, dtype=bool),
-                      a_why=np.asarray(a_why, dtype=np.int64), b_why=np.asarray(b_why, dtype=np.int64))
+                      a_why=np.asarray(a_why, dtype=np.int64), b_why=np.asarray(b_why, dtype=np.int64),
+                      p=np.asarray(pm, dtype=np.float64).reshape(-1, 2))
 
 
 def flow_estimates(blocks: FlowBlocks, settings=FlowBalanceSettings()) -> list[FlowEstimate]:
@@ -516,7 +574,7 @@ def flow_estimates(blocks: FlowBlocks, settings=FlowBalanceSettings()) -> list[F
     for j in range(blocks.t.size):
         lo = max(0, j + 1 - wmax)
         fit, reason = _window_fit(blocks.y[lo:j + 1], blocks.s[lo:j + 1], blocks.c[lo:j + 1], ok[lo:j + 1],
-                                  why[lo:j + 1], st)
+                                  why[lo:j + 1], st, None if blocks.p is None else blocks.p[lo:j + 1])
         out.append(_estimate(blocks.t[j], fit, j + 1 >= w, st, reason))
     return out
 
@@ -590,7 +648,7 @@ class FlowBalance:
             rows = list(self._rows)
             fit, reason = _window_fit(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
                                       np.array([r[2] for r in rows]), np.array([(r[3], r[4]) for r in rows]),
-                                      np.array([(r[5], r[6]) for r in rows]), st)
+                                      np.array([(r[5], r[6]) for r in rows]), st, np.array([r[7] for r in rows]))
             out.append(_estimate(self._t_first + self._index * dt, fit, self._blocks >= st.window_blocks(), st,
                                  reason))
         return out
@@ -754,7 +812,8 @@ def _nuisance_fit(y, a):
 
 def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95, 1.0, 1.05, 1.1),
                zeta_grid=(0.0, 0.7, 0.85, 1.0, 1.2),
-               max_cross_lpm_7mpa=1.5, max_half_diff_lpm=0.15, max_window_s=30.0, beta_ci_z=2.0, max_corr=0.95,
+               max_cross_lpm_7mpa=1.5, max_half_diff_lpm=0.15, max_window_s=30.0, beta_ci_z=2.0, leak_ci_z=2.0,
+               max_corr=0.95,
                min_dp=0.2e6,
                source="", created=None, **calibrate_kw) -> FlowBalanceModel:
     """Self-calibration of the nuisance parameters from healthy operation on the rig, then the healthy bands.
@@ -791,7 +850,12 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     :func:`calibrate_flow_balance`, each record is judged with the nuisance fit
     of the other records (leave one record out), and the wider band is kept.
     The operating settings decide only blocks with ``min_dp`` or more across
-    the piston (the fit itself uses every valid block).
+    the piston (the fit itself uses every valid block), a bulk-modulus change only
+    when ``beta_ci_z`` standard errors keep it outside the band widened by what
+    unresolved entrained air could do at its pressure (:func:`air_ambiguity`), and a
+    leak (or its
+    absence) only when ``leak_ci_z`` standard errors keep the estimate on one side
+    of the threshold.
 
     Raises
     ------
@@ -863,7 +927,7 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     except ValueError as exc:
         raise CommissioningError(f"{exc}: the commissioning motion must put {min_dp / 1e6:g} MPa across the piston "
                                  "(run it with a load)") from exc
-    update = {"beta_ci_z": beta_ci_z}
+    update = {"beta_ci_z": beta_ci_z, "leak_ci_z": leak_ci_z}
     if held_out:
         q = float(np.quantile(held_out, quantile))
         update["threshold_lpm"] = max(model.threshold_lpm, (1.0 + margin) * q)
@@ -882,6 +946,7 @@ def _commissioned(st: FlowBalanceSettings, coef, max_window_s: float, max_corr: 
     uses every valid block, whatever its pressure drop)."""
     e_a, e_b, k_lam, k_case, g, air = coef
     st = st.model_copy(update={"A_a": st.A_a * (1.0 + e_a), "A_b": st.A_b * (1.0 + e_b),
+                               "air_uncertainty": AIR_FRACTION_MAX,
                                "k_cross_lam": float(k_lam), "k_case": float(k_case),
                                "air_fraction": float(min(air, 0.05)),
                                "max_window_s": max(max_window_s, st.window_s), "max_corr": max_corr,
