@@ -26,27 +26,9 @@ from eha.safety import GuardSettings
 from eha.sanity import SourceSequence
 from eha.services.fault_detector.flow import FlowMonitor, FlowRows, pair_applied
 from eha.services.fault_detector.service import FaultDetectorService, FaultDetectorSettings
+from fakes import RecordingSession
 
 DT = 1e-3
-
-
-class RecordingSession:
-    """Stands in for the Zenoh session of a service: publishers append ``(key, payload)``."""
-
-    def __init__(self) -> None:
-        self.sent: list[tuple[str, bytes]] = []
-
-    def declare_publisher(self, key, **_):
-        session = self
-
-        class Publisher:
-            def put(self, payload):
-                session.sent.append((key, bytes(payload)))
-
-        return Publisher()
-
-    def payloads(self, key):
-        return [p for k, p in self.sent if k == key]
 
 
 @functools.cache

@@ -7,6 +7,7 @@ import math
 from hypothesis import given, strategies as st
 
 from eha.safety import CommandGuard, GuardSettings
+from fakes import RecordingSession
 
 
 def test_starts_disarmed_and_ignores_commands():
@@ -159,29 +160,13 @@ def test_lifecycle_invariants(events):
         assert out.last_trip == last_trip
 
 
-class _Bus:
-    """Stands in for a service's Zenoh session: publishers append ``(key, payload)``."""
-
-    def __init__(self) -> None:
-        self.sent: list[tuple[str, bytes]] = []
-
-    def declare_publisher(self, key, **_):
-        bus = self
-
-        class Publisher:
-            def put(self, payload):
-                bus.sent.append((key, bytes(payload)))
-
-        return Publisher()
-
-
 def test_io_bridge_states_from_before_an_arm_are_never_later_than_the_arm():
     """The armer ignores actuator states not later than its arm's ``t``: a stale one must be among them."""
     from eha.codec import decode_strict
     from eha.messages import ActuatorState, Request
     from eha.services.io_bridge.service import IoBridgeService, IoBridgeSettings
 
-    bus = _Bus()
+    bus = RecordingSession()
     bridge = IoBridgeService(IoBridgeSettings(fake={"source": "static", "realtime": False},
                                               guard=GuardSettings(timeout_s=5.0)), bus)
     bridge.hw.configure()
@@ -289,7 +274,7 @@ def test_the_simulator_dates_a_command_by_the_sample_it_answers():
     from eha.messages import ActuatorCommand, Request
     from eha.services.simulator.service import SimulatorService, SimulatorSettings
 
-    sim = SimulatorService(SimulatorSettings(timing="free", rate_hz=1000.0), _Bus())
+    sim = SimulatorService(SimulatorSettings(timing="free", rate_hz=1000.0), RecordingSession())
     given_u = []
     sim.plant.step = lambda t, dt, u, y, z: given_u.append(u)
     assert sim._cmd_arm(Request()).ok
@@ -308,7 +293,7 @@ def test_the_io_bridge_dates_a_command_by_the_read_time_of_its_sample():
     from eha.services.io_bridge.service import IoBridgeService, IoBridgeSettings
 
     bridge = IoBridgeService(IoBridgeSettings(fake={"source": "static", "realtime": False},
-                                              guard=GuardSettings(timeout_s=0.05)), _Bus())
+                                              guard=GuardSettings(timeout_s=0.05)), RecordingSession())
     bridge.hw.configure()
     bridge.hw.activate()
 

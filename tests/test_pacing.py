@@ -9,6 +9,7 @@ import time
 import pytest
 
 from eha.pacing import MAX_SPIN_TAIL_S, Pacer
+from fakes import RecordingSession
 
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="timerfd is Linux-only")
 REAL = [("sleep", 1e-4), ("spin", 0.0), ("spin", 1e-4), ("spin", MAX_SPIN_TAIL_S),
@@ -152,22 +153,6 @@ def test_a_sleep_that_reports_a_stop_ends_a_spin_at_once():
 
 # -- the actuator side's loops, paced by their settings ----------------------------------------
 
-class _Bus:
-    """Stands in for a service's Zenoh session: publishers count ``(key, payload)``."""
-
-    def __init__(self) -> None:
-        self.sent: list[tuple[str, bytes]] = []
-
-    def declare_publisher(self, key, **_):
-        bus = self
-
-        class Publisher:
-            def put(self, payload):
-                bus.sent.append((key, bytes(payload)))
-
-        return Publisher()
-
-
 def _timerfds() -> int:
     return sum(os.readlink(f"/proc/self/fd/{fd}") == "anon_inode:[timerfd]" for fd in os.listdir("/proc/self/fd")
                if os.path.exists(f"/proc/self/fd/{fd}"))
@@ -181,7 +166,7 @@ class _Recording(Pacer):
         self.made.append((method, spin_tail_s))
 
 
-def _run_for(service, bus: _Bus, seconds: float) -> tuple[int, float, int, float]:
+def _run_for(service, bus: RecordingSession, seconds: float) -> tuple[int, float, int, float]:
     """Run ``service.run`` in a thread for ``seconds`` from its second sample (the first step compiled).
 
     Returns the samples published in that window, its wall time, the timerfds open
@@ -219,7 +204,7 @@ def test_the_simulator_keeps_real_time_with_each_pacing(monkeypatch, pacing, tai
     monkeypatch.setattr(simulator, "Pacer", _Recording)
     _Recording.made = []
     before = _timerfds() if sys.platform.startswith("linux") else 0
-    bus = _Bus()
+    bus = RecordingSession()
     sim = SimulatorService(SimulatorSettings(timing="realtime", rate_hz=1000.0, pacing=pacing, spin_tail_s=tail), bus)
     samples, wall, during, _ = _run_for(sim, bus, 0.3)
     assert _Recording.made == [(pacing, tail)]
@@ -239,7 +224,7 @@ def test_the_io_bridge_keeps_its_rate_with_each_pacing(monkeypatch, pacing, tail
     monkeypatch.setattr(io_bridge, "Pacer", _Recording)
     _Recording.made = []
     before = _timerfds() if sys.platform.startswith("linux") else 0
-    bus = _Bus()
+    bus = RecordingSession()
     bridge = IoBridgeService(IoBridgeSettings(fake={"source": "static", "realtime": False}, rate_hz=200.0,
                                               pacing=pacing, spin_tail_s=tail), bus)
     bridge.hw.configure()
@@ -261,7 +246,7 @@ def test_a_stop_ends_the_io_bridges_wait_as_before(pacing):
     """sleep (and spin's coarse part) wait on the stop event: a 1 Hz bridge stops at once, not at its deadline."""
     from eha.services.io_bridge.service import IoBridgeService, IoBridgeSettings
 
-    bus = _Bus()
+    bus = RecordingSession()
     bridge = IoBridgeService(IoBridgeSettings(fake={"source": "static", "realtime": False}, rate_hz=1.0,
                                               pacing=pacing), bus)
     bridge.hw.configure()
