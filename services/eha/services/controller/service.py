@@ -503,6 +503,12 @@ class ControllerService(Service):
                 trial = bool(values.pop("trial", False))
                 lease_s = float(values.pop("lease_s", 0.0))
                 owner = str(values.pop("owner", ""))
+                if not values and not trial:
+                    # Nothing to set: a read. Applying the current set would make a running
+                    # trial's candidate the good set (set_good), so a poll of the gains while a
+                    # killed tuner's owner token is still on its way would keep the candidate.
+                    return self.ack(True, f"{which} unchanged", trial=self._trial.trial is not None,
+                                    **self.loop.settings.model_dump(mode="json"))
                 # Values not named keep their current setting.
                 current = getattr(self.loop.settings, which).model_dump()
                 model = PIDGains if which == "pid" else FOPIDParams
