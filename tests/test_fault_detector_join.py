@@ -233,6 +233,8 @@ def test_flow_monitor_publishes_the_batch_estimate_and_detects_the_leak(record):
         assert (m.dof, m.detected, m.fault_type, m.confidence) == (d.dof, d.detected, d.fault_type, d.confidence)
         if e.ready:
             assert m.indicators["leak_lpm"] == pytest.approx(e.leak_lpm, rel=1e-12)
+            assert m.indicators["leak_se_lpm"] == pytest.approx(e.leak_se_lpm, rel=1e-12)
+            assert m.indicators["bulk_modulus_at_mpa"] == pytest.approx(e.beta_p / 1e6, rel=1e-12)
             assert m.indicators["rows"] == e.rows
         assert m.dof_sigma == m.dof_l == m.dof_4 == 0.0
         assert m.window_t1 == m.t and m.window_t0 == pytest.approx(max(0.0, m.t - 10.0))
