@@ -196,14 +196,19 @@ def _run_for(service, bus: RecordingSession, seconds: float) -> tuple[int, float
 PACINGS = [("sleep", 1e-4), ("spin", 2e-4), pytest.param("timerfd", 1e-4, marks=linux_only)]
 
 
+def _record_pacers(monkeypatch, module) -> int:
+    """Make ``module`` build :class:`_Recording` pacers; returns the timerfds open before its loop runs."""
+    monkeypatch.setattr(module, "Pacer", _Recording)
+    _Recording.made = []
+    return _timerfds() if sys.platform.startswith("linux") else 0
+
+
 @pytest.mark.parametrize(("pacing", "tail"), PACINGS)
 def test_the_simulator_keeps_real_time_with_each_pacing(monkeypatch, pacing, tail):
     from eha.services.simulator import service as simulator
     from eha.services.simulator.service import SimulatorService, SimulatorSettings
 
-    monkeypatch.setattr(simulator, "Pacer", _Recording)
-    _Recording.made = []
-    before = _timerfds() if sys.platform.startswith("linux") else 0
+    before = _record_pacers(monkeypatch, simulator)
     bus = RecordingSession()
     sim = SimulatorService(SimulatorSettings(timing="realtime", rate_hz=1000.0, pacing=pacing, spin_tail_s=tail), bus)
     samples, wall, during, _ = _run_for(sim, bus, 0.3)
@@ -221,9 +226,7 @@ def test_the_io_bridge_keeps_its_rate_with_each_pacing(monkeypatch, pacing, tail
     from eha.services.io_bridge import service as io_bridge
     from eha.services.io_bridge.service import IoBridgeService, IoBridgeSettings
 
-    monkeypatch.setattr(io_bridge, "Pacer", _Recording)
-    _Recording.made = []
-    before = _timerfds() if sys.platform.startswith("linux") else 0
+    before = _record_pacers(monkeypatch, io_bridge)
     bus = RecordingSession()
     bridge = IoBridgeService(IoBridgeSettings(fake={"source": "static", "realtime": False}, rate_hz=200.0,
                                               pacing=pacing, spin_tail_s=tail), bus)
