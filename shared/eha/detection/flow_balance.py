@@ -425,7 +425,9 @@ def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z,
     v_pumped = st.V_d * vol[i0:i1].sum()
     dx = x[i1] - x[i0]
     xm = 0.5 * (x[i0] + x[i1])
-    s = _ssqrt(p_a[i0:i1] - p_b[i0:i1], st.dp_smooth).mean()
+    dp = p_a[i0:i1] - p_b[i0:i1]
+    s = _ssqrt(dp, st.dp_smooth).mean()
+    dp_m, pa_m, pb_m = float(dp.mean()), float(p_a[i0:i1].mean()), float(p_b[i0:i1].mean())
     settle = st.settle_s - 1e-12
     a_ok = (not sol_z[i0:i1].any()) and since_z * dt >= settle
     b_ok = (not sol_y[i0:i1].any()) and since_y * dt >= settle
@@ -440,20 +442,25 @@ def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z,
         a_why = 2 if not warm else _bound_code(p_a[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
     if b_why == 0:
         b_why = 2 if not warm else _bound_code(p_b[i0:i1 + 1], lo, hi, st.p_smooth_s, dt)
-    if st.min_dp > 0.0 and abs(float((p_a[i0:i1] - p_b[i0:i1]).mean())) < st.min_dp:
+    if st.min_dp > 0.0 and abs(dp_m) < st.min_dp:
         a_why, b_why = (5 if a_why == 0 else a_why), (5 if b_why == 0 else b_why)
     # Healthy cross-port (pump) and case-drain flows found at commissioning are part of the
     # healthy balance: subtracted, so that only the change is reported as a leak.
-    base = st.k_cross_lam * float((p_a[i0:i1] - p_b[i0:i1]).mean())
-    y = ((v_pumped - st.A_a * dx) / T - base - st.k_case * float(p_a[i0:i1].mean()),
-         (v_pumped - st.A_b * dx) / T - base + st.k_case * float(p_b[i0:i1].mean()))
+    base = st.k_cross_lam * dp_m
+    y = ((v_pumped - st.A_a * dx) / T - base - st.k_case * pa_m,
+         (v_pumped - st.A_b * dx) / T - base + st.k_case * pb_m)
     v_a, v_b = st.V_oa + st.A_a * xm, st.V_ob - st.A_b * xm
     c = (v_a * (p_a[i1] - p_a[i0]) / T, -v_b * (p_b[i1] - p_b[i0]) / T)
     if st.air_fraction > 0.0:
         # the entrained air's share of the compressed volume is known from commissioning
         y = (y[0] - st.air_fraction * v_a * _air_volume(p_a[i0], p_a[i1], st) / T,
              y[1] + st.air_fraction * v_b * _air_volume(p_b[i0], p_b[i1], st) / T)
-    return y, s, c, a_why == 0, b_why == 0, a_why, b_why, (float(p_a[i0:i1].mean()), float(p_b[i0:i1].mean()))
+    return y, s, c, a_why == 0, b_why == 0, a_why, b_why, (pa_m, pb_m)
+
+
+def _no_fit(rows: int) -> tuple:
+    """The :func:`_fit` result of a window without an estimate (``rows`` as :func:`_fit` counts them)."""
+    return np.nan, np.nan, rows, np.inf, np.inf, np.nan
 
 
 def _fit(y, s, c, ok, st: FlowBalanceSettings, p=None):
@@ -470,14 +477,14 @@ def _fit(y, s, c, ok, st: FlowBalanceSettings, p=None):
     yv, sv, cv = y[ok], np.broadcast_to(s[:, None], ok.shape)[ok], c[ok]
     rows = int(yv.size)
     if rows < st.min_rows:
-        return np.nan, np.nan, rows, np.inf, np.inf, np.nan
+        return _no_fit(rows)
     g0 = 1.0 / st.beta_nominal
     lam = st.beta_prior * (cv @ cv) + 1e-300
     m = np.array([[sv @ sv, sv @ cv], [sv @ cv, cv @ cv + lam]])
     rhs = np.array([sv @ yv, cv @ yv + lam * g0])
     det = m[0, 0] * m[1, 1] - m[0, 1] ** 2
     if not np.isfinite(m).all() or det <= 1e-12 * (m[0, 0] * m[1, 1] + 1e-300):
-        return np.nan, np.nan, rows, np.inf, np.inf, np.nan
+        return _no_fit(rows)
     k, g = np.linalg.solve(m, rhs)
     resid = yv - k * sv - g * cv
     sigma2 = (resid @ resid) / max(rows - 2, 1)
@@ -487,7 +494,7 @@ def _fit(y, s, c, ok, st: FlowBalanceSettings, p=None):
     beta_p = float((w @ p[ok]) / w.sum()) if p is not None and w.sum() > 0 else np.nan
     corr = abs(sv @ cv) / np.sqrt((sv @ sv) * (cv @ cv) + 1e-300)
     if corr > st.max_corr:
-        return np.nan, np.nan, -rows, np.inf, np.inf, np.nan  # negative rows: valid equations, not separable
+        return _no_fit(-rows)  # negative rows: valid equations, but not separable
     return float(k), (float(1.0 / g) if g > 0 else np.inf), rows, rel_se, k_se, beta_p
 
 
@@ -501,8 +508,7 @@ def _window_fit(y, s, c, ok, why, st, p=None):
     fit = _fit(y[lo:], s[lo:], c[lo:], ok[lo:], st, None if p is None else p[lo:])
     reason = ""
     if fit[2] < 0:
-        return ((np.nan, np.nan, -fit[2], np.inf, np.inf, np.nan),
-                "leak and bulk modulus not separable (too little pressure motion)")
+        return _no_fit(-fit[2]), "leak and bulk modulus not separable (too little pressure motion)"
     if fit[2] < st.min_rows or not np.isfinite(fit[0]):
         # A block's reason is its closed chamber's (charge or relief pressure, warming up) rather
         # than "port open" of the other, which is the normal state of the other chamber.
@@ -853,9 +859,8 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     the piston (the fit itself uses every valid block), a bulk-modulus change only
     when ``beta_ci_z`` standard errors keep it outside the band widened by what
     unresolved entrained air could do at its pressure (:func:`air_ambiguity`), and a
-    leak (or its
-    absence) only when ``leak_ci_z`` standard errors keep the estimate on one side
-    of the threshold.
+    leak (or its absence) only when ``leak_ci_z`` standard errors keep the estimate
+    on one side of the threshold.
 
     Raises
     ------
