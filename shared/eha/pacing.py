@@ -40,15 +40,26 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from typing import Literal
+from typing import Literal, get_args
+
+from pydantic import BaseModel, Field
 
 Method = Literal["sleep", "spin", "timerfd"]
-METHODS: tuple[str, ...] = ("sleep", "spin", "timerfd")
+METHODS: tuple[str, ...] = get_args(Method)
 #: Longest busy-wait tail a pacer accepts [s]: half a period at 1 kHz is already half a core.
 MAX_SPIN_TAIL_S = 5e-4
 
 _TFD_TIMER_ABSTIME = 1
 _TFD_CLOEXEC = os.O_CLOEXEC  # the kernel defines TFD_CLOEXEC as O_CLOEXEC
+
+
+class PacingSettings(BaseModel):
+    """The pacing settings of a loop that keeps absolute deadlines (the simulator's, the io-bridge's)."""
+
+    pacing: Method = Field(default="sleep", description="how the loop waits for its deadline (eha.pacing; "
+                           "docs/architecture.md, 'Pacing of the actuator side')")
+    spin_tail_s: float = Field(default=1e-4, ge=0, le=MAX_SPIN_TAIL_S,
+                               description="pacing=spin: the busy-waited end of each wait [s]")
 
 
 class Pacer:

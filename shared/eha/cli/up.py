@@ -532,6 +532,7 @@ def up(
     from eha.client import alive_services, request, service_status
     from eha.codec import Decoder
     from eha.messages import ControlStatus
+    from eha.pacing import METHODS as PACING_METHODS
     from eha.security import InsecureConfig, open_hub, require_secure_hub, service_overrides
     from eha.zenoh_config import hub_settings
 
@@ -544,8 +545,8 @@ def up(
         raise typer.BadParameter("plant must be design or truth")
     if compose not in ("fast-loop", "none", "all"):
         raise typer.BadParameter("compose must be fast-loop, none or all")
-    if pacing not in ("sleep", "spin", "timerfd"):
-        raise typer.BadParameter("pacing must be sleep, spin or timerfd")
+    if pacing not in PACING_METHODS:
+        raise typer.BadParameter(f"pacing must be {', '.join(PACING_METHODS[:-1])} or {PACING_METHODS[-1]}")
     if not fault and not healthy:
         fault = ["30:leakage=7"]
     schedule = sorted(parse_fault(f) for f in fault or [])

@@ -46,7 +46,7 @@ from eha.hardware.interface import (
 from eha.hardware.motor import MotorStage
 from eha.hardware.scaling import TransducerChain
 from eha.messages import ActuatorCommand, ActuatorState, Request, SensorSample
-from eha.pacing import MAX_SPIN_TAIL_S, Pacer
+from eha.pacing import Pacer, PacingSettings
 from eha.safety import CommandGuard, GuardSettings
 from eha.service import Service, service_main
 from eha.settings import ServiceSettings
@@ -57,7 +57,7 @@ log = logging.getLogger(__name__)
 SAMPLE_TIMES = 4096  # > 1 s at the highest rate: any answer to an older sample is stale
 
 
-class IoBridgeSettings(ServiceSettings):
+class IoBridgeSettings(ServiceSettings, PacingSettings):
     hardware: Literal["fake", "pi"] = Field(
         default="fake", description="pi: the rig (smbus2 + lgpio); fake: register-level fakes (laptop, tests)"
     )
@@ -76,11 +76,6 @@ class IoBridgeSettings(ServiceSettings):
     guard: GuardSettings = Field(default_factory=GuardSettings)
     state_every: int = Field(default=1, ge=1, description="publish actuator/state every n samples")
     overrun_slack_s: float = Field(default=0.05, gt=0, description="restart the schedule after a stall this long")
-    pacing: Literal["sleep", "spin", "timerfd"] = Field(
-        default="sleep", description="how the loop waits for its deadline (eha.pacing; "
-        "docs/architecture.md, 'Pacing of the actuator side')")
-    spin_tail_s: float = Field(default=1e-4, ge=0, le=MAX_SPIN_TAIL_S,
-                               description="pacing=spin: the busy-waited end of each wait [s]")
 
     def hardware_settings(self) -> HardwareSettings:
         return HardwareSettings(

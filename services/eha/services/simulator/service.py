@@ -50,7 +50,7 @@ import numpy as np
 from pydantic import Field
 
 from eha.messages import ActuatorCommand, ActuatorState, PlantTruth, Request, SensorSample
-from eha.pacing import MAX_SPIN_TAIL_S, Pacer
+from eha.pacing import Pacer, PacingSettings
 from eha.plant import EHAPlant, PlantParams, SensorConfig, SensorModel
 from eha.plant.truth import TruthPlant, sample_truth
 from eha.safety import CommandGuard, GuardSettings
@@ -61,7 +61,7 @@ from eha.settings import ServiceSettings
 log = logging.getLogger(__name__)
 
 
-class SimulatorSettings(ServiceSettings):
+class SimulatorSettings(ServiceSettings, PacingSettings):
     rate_hz: float = Field(default=1000.0, gt=0, le=20000, description="sensor sample rate [Hz]")
     timing: Literal["realtime", "paced", "lockstep", "free"] = "realtime"
     seed: int = Field(default=0, ge=0, description="noise seed: identical seed -> identical output")
@@ -75,11 +75,6 @@ class SimulatorSettings(ServiceSettings):
     truth_every: int = Field(default=10, ge=1, description="publish sim/truth every n samples")
     state_every: int = Field(default=10, ge=1, description="publish actuator/state every n samples")
     overrun_slack_s: float = Field(default=0.05, gt=0, description="restart the schedule after a stall this long")
-    pacing: Literal["sleep", "spin", "timerfd"] = Field(
-        default="sleep", description="how the loop waits for its deadline (eha.pacing; "
-        "docs/architecture.md, 'Pacing of the actuator side')")
-    spin_tail_s: float = Field(default=1e-4, ge=0, le=MAX_SPIN_TAIL_S,
-                               description="pacing=spin: the busy-waited end of each wait [s]")
 
 
 class SimulatorService(Service):
