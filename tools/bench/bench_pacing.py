@@ -20,8 +20,8 @@ than 50 ms, as in the services); only the wait differs between the methods:
 ``--work-us`` of CPU work per period (a calibrated busy loop, default 100 µs)
 stand in for the plant step and the publishing. ``--burners N`` starts N
 ``python -c "while True: pass"`` processes for the run (the other services of
-a 2-core machine); they are killed on any exit and die with this process
-(``PR_SET_PDEATHSIG``). ``--thread-work-us US`` adds a second thread in the
+a 2-core machine); they are stopped on any exit and die with this process
+(:func:`eha.processes.spawn`). ``--thread-work-us US`` adds a second thread in the
 process, released after each period's work and doing US µs of CPU work, as a
 composed controller's thread answers the sample: its release → done time shows
 what a busy-wait holding the interpreter costs it.
@@ -49,28 +49,15 @@ import time
 
 import numpy as np
 
+from eha.processes import spawn, stop_processes
+
 OVERRUN_SLACK_S = 0.05  # the services' default overrun_slack_s
-_PR_SET_PDEATHSIG = 1
 _PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
 
 
-def _die_with_parent() -> None:
-    """``preexec_fn`` of a burner: SIGKILL when the bench (the thread that forked it) dies."""
-    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-
-
 def start_burners(n: int) -> list[subprocess.Popen]:
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL,
-                             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
-            for _ in range(n)]
-
-
-def stop_burners(burners: list[subprocess.Popen]) -> None:
-    for proc in burners:
-        if proc.poll() is None:
-            proc.kill()
-    for proc in burners:
-        proc.wait()
+    # ``import eha`` binds each burner's life to this process (eha.processes.spawn)
+    return [spawn([sys.executable, "-c", "import eha\nwhile True: pass"]) for _ in range(n)]
 
 
 def _spin_iterations(n: int) -> None:
@@ -220,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if companion is not None:
             companion.stop()
-        stop_burners(burners)
+        stop_processes(burners, timeout=2.0)
     load1 = os.getloadavg()
 
     print(f"{args.rate:g} Hz, {args.work_us:g} µs work/period, {args.burners} burners, "
