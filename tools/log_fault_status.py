@@ -12,18 +12,16 @@ how the late latches of the realtime quick start were analysed (``docs/architect
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import threading
 import time
 
 
 def main(argv=None) -> int:
-    import zenoh
-
-    from eha.codec import Decoder
+    from eha.client import Unreachable, open_client
     from eha.keys import Keys
-    from eha.messages import ControlStatus, FaultStatus
-    from eha.zenoh_config import ZenohSettings, to_zenoh_config
+    from eha.zenoh_config import ZenohSettings
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--connect", default="tcp/127.0.0.1:7447")
@@ -31,17 +29,27 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=140.0, help="how long to log")
     a = ap.parse_args(argv)
     keys = Keys(rig=a.rig)
-    config = to_zenoh_config(ZenohSettings(rig=a.rig, connect=[a.connect], mode="client"))
-    give_up = time.monotonic() + 60.0
-    while True:
-        try:
-            session = zenoh.open(config)
-            break
-        except zenoh.ZError:
-            if time.monotonic() > give_up:
-                print(f"no hub at {a.connect} within 60 s", file=sys.stderr)
-                return 1
-            time.sleep(0.5)
+    settings = ZenohSettings(rig=a.rig, connect=[a.connect])
+    with contextlib.ExitStack() as stack:
+        give_up = time.monotonic() + 60.0
+        while True:
+            try:
+                session = stack.enter_context(open_client(settings))
+                break
+            except Unreachable:
+                if time.monotonic() > give_up:
+                    print(f"no hub at {a.connect} within 60 s", file=sys.stderr)
+                    return 1
+                time.sleep(0.5)
+        log(session, keys, a.seconds)
+    return 0
+
+
+def log(session, keys, seconds: float) -> None:
+    """Print the rig's fault statuses and latch changes for ``seconds``."""
+    from eha.codec import Decoder
+    from eha.messages import ControlStatus, FaultStatus
+
     decoder = Decoder()
     lock = threading.Lock()  # one line at a time from Zenoh's callback threads
     latched = [None]
@@ -63,14 +71,12 @@ def main(argv=None) -> int:
     subs = [session.declare_subscriber(keys.fault_dof, on_fault),
             session.declare_subscriber(keys.control_status, on_control)]
     try:
-        time.sleep(a.seconds)
+        time.sleep(seconds)
     except KeyboardInterrupt:
         pass
     finally:
         for s in subs:
             s.undeclare()
-        session.close()
-    return 0
 
 
 if __name__ == "__main__":
