@@ -11,6 +11,7 @@ from hypothesis import given, settings, strategies as st
 from eha.codec import Decoder, decode_strict, encode
 from eha.keys import LOSSLESS_STREAMS, STREAM_QOS, Keys, validate_segment
 from eha.messages import (
+    DERIVED_STREAMS,
     SCHEMA_VERSION,
     STREAMS,
     Ack,
@@ -38,7 +39,7 @@ def test_round_trip_preserves_every_field():
 
 
 def test_every_stream_declares_source_seq_time():
-    for model in STREAMS.values():
+    for model in (*STREAMS.values(), *DERIVED_STREAMS.values()):
         fields = model.model_fields
         assert {"source", "seq", "t", "version"} <= set(fields), model.__name__
 
@@ -132,7 +133,7 @@ def test_every_stream_has_its_qos_and_the_loop_outranks_telemetry():
     from eha.service import publisher_options
 
     k = Keys("q")
-    assert {k.stream(suffix) for suffix in STREAM_QOS} == {getattr(k, name) for name in STREAMS}
+    assert {k.stream(suffix) for suffix in STREAM_QOS} == {getattr(k, name) for name in (*STREAMS, *DERIVED_STREAMS)}
     qos = {suffix: publisher_options(k, k.stream(suffix)) for suffix in STREAM_QOS}
     for options in qos.values():
         assert options["express"] is True
@@ -141,5 +142,6 @@ def test_every_stream_has_its_qos_and_the_loop_outranks_telemetry():
     assert loop == int(zenoh.Priority.REAL_TIME)
     assert all(rank[s] > loop for s in STREAM_QOS if s not in ("sensor/raw", "actuator/command"))
     blocking = {s for s, o in qos.items() if o["congestion_control"] == zenoh.CongestionControl.BLOCK}
-    assert blocking == set(LOSSLESS_STREAMS) == {"sensor/raw", "actuator/command", "sensor/denoised", "fault/dof"}
+    assert blocking == set(LOSSLESS_STREAMS) == {"sensor/raw", "sensor/block", "actuator/command", "sensor/denoised",
+                                                 "fault/dof"}
     assert "priority" not in publisher_options(k, "eha/q/some/other")

@@ -100,6 +100,7 @@ def _allowed(block, role, message, flow, key):
 @pytest.mark.parametrize("message,flow,key,who", [
     ("put", "ingress", "eha/t/actuator/command", {"controller"}),
     ("put", "ingress", "eha/t/sensor/raw", {"actuator"}),
+    ("put", "ingress", "eha/t/sensor/block", {"actuator"}),
     ("put", "ingress", "eha/t/actuator/state", {"actuator"}),
     ("put", "ingress", "eha/t/fault/dof", {"processing"}),
     ("declare_queryable", "ingress", "eha/t/actuator/cmd/arm", {"actuator"}),
@@ -123,7 +124,8 @@ def test_the_observer_reads_but_never_commands():
         for verb in verbs:
             assert not _allowed(block, "observer", "query", "ingress", f"eha/t/{domain}/cmd/{verb}")
     assert not any(_allowed(block, "observer", "put", "ingress", f"eha/t/{k}")
-                   for k in ("actuator/command", "sensor/raw", "operator/joystick", "control/cmd/gains"))
+                   for k in ("actuator/command", "sensor/raw", "sensor/block", "operator/joystick",
+                             "control/cmd/gains"))
 
 
 def test_generated_acl_is_default_deny_and_verified():

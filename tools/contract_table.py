@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from eha.keys import STREAM_QOS, Keys
-from eha.messages import STREAMS, Ack, Request, ServiceStatus
+from eha.messages import DERIVED_STREAMS, STREAMS, Ack, Request, ServiceStatus
 
 BEGIN = "<!-- BEGIN GENERATED: tools/contract_table.py -->"
 END = "<!-- END GENERATED -->"
@@ -22,6 +22,8 @@ END = "<!-- END GENERATED -->"
 #: key attribute -> (publisher, rate)
 PUBLISHERS = {
     "sensor_raw": ("io-bridge or simulator", "loop rate (1 kHz sim default, 100 Hz on the ADS1115 rig)"),
+    "sensor_block": ("io-bridge or simulator", "loop rate / `block_rows` (100 Hz at 1 kHz), the samples of "
+                     "`sensor/raw` again, for the denoiser and the fault detector; not recorded"),
     "sensor_denoised": ("denoiser", "loop rate, `delay` samples late"),
     "actuator_command": ("controller", "one per sensor sample while engaged"),
     "actuator_state": ("io-bridge or simulator", "loop rate / `state_every` (100 Hz default)"),
@@ -52,14 +54,14 @@ def generate() -> str:
     out = [BEGIN, "", "### Streams", "",
            "QoS: the publishers' Zenoh priority and congestion control (`eha.keys.STREAM_QOS`; all express).", "",
            "| key | message | publisher | rate | QoS |", "|---|---|---|---|---|"]
-    for attr, model in STREAMS.items():
+    for attr, model in {**STREAMS, **DERIVED_STREAMS}.items():
         publisher, rate = PUBLISHERS[attr]
         key = getattr(keys, attr)
         priority, congestion = STREAM_QOS[key.removeprefix("eha/RIG/")]
         out.append(f"| `{key.replace('RIG', '<rig>')}` | `{model.__name__}` (`{model.SCHEMA}`) | {publisher} | {rate} "
                    f"| {priority}, {congestion} |")
     out += ["", "### Fields", ""]
-    for model in (*STREAMS.values(), Request, Ack, ServiceStatus):
+    for model in (*STREAMS.values(), *DERIVED_STREAMS.values(), Request, Ack, ServiceStatus):
         out += [f"#### `{model.__name__}` — schema `{model.SCHEMA}`", "", (model.__doc__ or "").strip(), ""]
         out += fields_table(model) + [""]
     out.append(END)

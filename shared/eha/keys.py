@@ -9,6 +9,7 @@ string formatting so that a rename happens here only.
 key                                         publisher              message
 ==========================================  =====================  ==============
 eha/<rig>/sensor/raw                        io-bridge | simulator  SensorSample
+eha/<rig>/sensor/block                      io-bridge | simulator  SensorBlock
 eha/<rig>/sensor/denoised                   denoiser               DenoisedSample
 eha/<rig>/actuator/command                  controller             ActuatorCommand
 eha/<rig>/actuator/state                    io-bridge | simulator  ActuatorState
@@ -46,7 +47,8 @@ DEFAULT_HUB = "tcp/127.0.0.1:7447"
 #:   queue instead of dropping. ``sensor/raw``: a gap restarts the denoiser's and the fault
 #:   detector's windows. ``fault/dof``: every status is a decision; a detector that catches up on
 #:   a backlog (or is fed a replay) publishes a burst of them, and with DROP a busy machine lost
-#:   some of the burst. ``sensor/denoised``: the same windows downstream of the denoiser (a loaded
+#:   some of the burst. ``sensor/block``: ``sensor/raw`` again, in blocks, for those consumers.
+#:   ``sensor/denoised``: the same windows downstream of the denoiser (a loaded
 #:   machine lost 36 of 632 rows on the way to one subscriber). ``actuator/command``: in its own
 #:   queue only commands can fill it, and the actuator side's watchdog, not the transport, decides
 #:   what a late one means.
@@ -55,6 +57,7 @@ STREAM_QOS = {
     "sensor/raw": ("REAL_TIME", "BLOCK"),
     "actuator/command": ("REAL_TIME", "BLOCK"),
     "operator/joystick": ("INTERACTIVE_HIGH", "DROP"),
+    "sensor/block": ("DATA_HIGH", "BLOCK"),
     "sensor/denoised": ("DATA_HIGH", "BLOCK"),
     "fault/dof": ("DATA_HIGH", "BLOCK"),
     "actuator/state": ("DATA", "DROP"),
@@ -92,6 +95,10 @@ class Keys:
     @cached_property
     def sensor_raw(self) -> str:
         return self._k("sensor", "raw")
+
+    @cached_property
+    def sensor_block(self) -> str:
+        return self._k("sensor", "block")
 
     @cached_property
     def sensor_denoised(self) -> str:

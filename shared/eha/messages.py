@@ -81,6 +81,56 @@ class SensorSample(Sample):
     tripped: bool = Field(default=False, description="guard tripped (latched safe state) after that step")
 
 
+#: Most rows a :class:`SensorBlock` may carry (100 ms at 1 kHz; its payload stays far below the sample limit).
+MAX_BLOCK_ROWS = 100
+
+
+class SensorBlock(Sample):
+    """Consecutive :class:`SensorSample` s of one source as columns, for the consumers that need every sample.
+
+    Row ``i`` is sample ``seq + i``; ``seq`` and ``t`` are those of the first row. The
+    actuator side publishes every sample on ``sensor/raw`` (for the loop) and, every
+    ``block_rows`` samples, the same samples again as one block on ``sensor/block``, so
+    that the denoiser and the fault detector wake up and decode once per block instead
+    of once per sample (``docs/architecture.md``, "Cost of the observers"). A block ends
+    early where the source's ``seq`` is not consecutive, and when the source stops.
+    """
+
+    SCHEMA: ClassVar[str] = "sensor.block"
+    dt: Annotated[float, Field(gt=0)] = Field(description="nominal sample period [s]")
+    times: list[Finite] = Field(description="sample time of each row [s]; times[0] == t")
+    p_a: list[Finite] = Field(description="cap-side pressure of each row [Pa]")
+    p_b: list[Finite] = Field(description="rod-side pressure of each row [Pa]")
+    x: list[Finite] = Field(description="rod position of each row [m]")
+    adc_a: list[int | None] = Field(description="raw ADC code, channel A, of each row")
+    adc_b: list[int | None] = Field(description="raw ADC code, channel B, of each row")
+    encoder: list[int | None] = Field(description="raw encoder count of each row")
+    applied_u: list[Finite] = Field(description="SensorSample.applied_u of each row [V]")
+    applied_sol_y: list[bool] = Field(description="SensorSample.applied_sol_y of each row")
+    applied_sol_z: list[bool] = Field(description="SensorSample.applied_sol_z of each row")
+    applied_reply_to: list[NonNegInt | None] = Field(description="SensorSample.applied_reply_to of each row")
+    armed: list[bool] = Field(description="SensorSample.armed of each row")
+    tripped: list[bool] = Field(description="SensorSample.tripped of each row")
+
+    #: The columns, each one value per row (in the order of :class:`SensorSample`'s fields).
+    COLUMNS: ClassVar[tuple[str, ...]] = ("times", "p_a", "p_b", "x", "adc_a", "adc_b", "encoder", "applied_u",
+                                          "applied_sol_y", "applied_sol_z", "applied_reply_to", "armed", "tripped")
+
+    def model_post_init(self, __context: Any) -> None:
+        super().model_post_init(__context)
+        n = len(self.times)
+        if not 1 <= n <= MAX_BLOCK_ROWS:
+            raise ValueError(f"a block has 1 to {MAX_BLOCK_ROWS} rows, not {n}")
+        short = [c for c in self.COLUMNS if len(getattr(self, c)) != n]
+        if short:
+            raise ValueError(f"columns {', '.join(short)} do not have the {n} rows of times")
+        if self.times[0] != self.t:
+            raise ValueError(f"times[0] {self.times[0]!r} is not t {self.t!r}")
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+
 class DenoisedSample(Sample):
     """Denoised pressures; ``seq`` and ``t`` are those of the raw sample they correspond to."""
 
@@ -222,6 +272,10 @@ class ServiceStatus(Message):
     counters: dict[str, int] = Field(default_factory=dict)
     config: dict[str, Any] = Field(default_factory=dict)
 
+
+#: Streams that carry another stream's samples again in another form (not recorded: the recorder
+#: keeps the original), by the attribute of :class:`eha.keys.Keys` they are published on.
+DERIVED_STREAMS: dict[str, type[Sample]] = {"sensor_block": SensorBlock}
 
 #: Stream messages by the attribute of :class:`eha.keys.Keys` they are published on.
 STREAMS: dict[str, type[Sample]] = {

@@ -70,7 +70,7 @@ _READ_ALL = (("subscribe", ("**",)), ("query", ("status/*",)), ("watch", ("alive
 #: machine is granted to exactly the roles that must do it.
 ROLES: dict[str, Role] = {r.name: r for r in (
     Role("actuator", "simulator or io-bridge: the only sessions that touch the plant",
-         (("publish", ("sensor/raw", "actuator/state", "sim/truth")),
+         (("publish", ("sensor/raw", "sensor/block", "actuator/state", "sim/truth")),
           ("subscribe", ("actuator/command",)),
           ("serve", ("actuator/cmd/*", "sim/cmd/*")), *_EVERY_SERVICE)),
     Role("controller", "the controller: the only session that commands the actuator",
