@@ -17,6 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from eha.blocks import BlockBuilder
 from eha.codec import decode_strict, encode
 from eha.control.arbiter import DofLatch
 from eha.detection.flow_balance import FlowDecision, FlowDecisionResult, default_model, flow_blocks, flow_estimates
@@ -32,17 +33,30 @@ DT = 1e-3
 
 
 @functools.cache
-def detector() -> FaultDetectorService:
-    return FaultDetectorService(FaultDetectorSettings(), RecordingSession())
+def detector(feed: str = "sample") -> FaultDetectorService:
+    return FaultDetectorService(FaultDetectorSettings(feed=feed), RecordingSession())
 
 
-def detector_rows(payloads) -> FlowRows:
-    """The rows the flow-balance detector builds from these ``sensor/raw`` payloads."""
-    det = detector()
+def as_blocks(payloads, rows: int = 7) -> list[bytes]:
+    """These ``sensor/raw`` payloads as the ``sensor/block`` payloads of an actuator side."""
+    builder, out = BlockBuilder(rows), []
+    for p in payloads:
+        out += builder.add(decode_strict(SensorSample, p))
+    return [encode(b) for b in (*out, builder.flush()) if b is not None]
+
+
+def detector_rows(payloads, feed: str = "sample") -> FlowRows:
+    """The rows the flow-balance detector builds from these payloads of ``feed``."""
+    det = detector(feed)
     det._sequence = SourceSequence()  # each call is a stream of its own, not a restart of the last one
     blocks = det._flow_blocks(payloads)
     assert len(blocks) <= 1
     return pair_applied(blocks[0][2])[0] if blocks else FlowRows(*[[]] * 8)
+
+
+def assert_same_rows(a: FlowRows, b: FlowRows) -> None:
+    for col in FlowRows.__slots__:
+        np.testing.assert_array_equal(getattr(a, col), getattr(b, col), err_msg=col)
 
 
 @st.composite
@@ -116,12 +130,14 @@ def test_the_detector_sees_exactly_what_the_simulator_applied(case):
             assert (s.applied_u, s.applied_sol_y, s.applied_sol_z) == (0.0, False, False)
     assert (samples[0].applied_u, samples[0].armed) == (0.0, False)  # no step before the first sample
 
-    rows = detector_rows([p for k, p in enumerate(payloads) if k not in lost])
+    kept = [p for k, p in enumerate(payloads) if k not in lost]
+    rows = detector_rows(kept)
     delivered = set(range(len(steps))) - lost
     want = [k for k in range(len(steps) - 1) if k in delivered and k + 1 in delivered]
     assert rows.seq.tolist() == want
     got = list(zip(rows.u.tolist(), rows.sol_y.tolist(), rows.sol_z.tolist()))
     assert got == [applied[k] for k in want]
+    assert_same_rows(detector_rows(as_blocks(kept), feed="block"), rows)
 
 
 @settings(max_examples=30, deadline=None)
@@ -158,11 +174,15 @@ def test_the_detector_sees_exactly_what_the_io_bridge_wrote(case):
                     with bridge._lock:
                         bridge.guard.trip("hardware")
             bridge._apply()
+            bridge._publish_pending_blocks()  # as its loop does after the deadline's write
+        bridge._publish_blocks((bridge._blocks.flush(),))
     finally:
         bridge.hw.deactivate()
         bridge.hw.close()
     payloads = bus.payloads(bridge.keys.sensor_raw)
     assert len(payloads) == len(steps)
+    # Its blocks carry exactly its samples.
+    assert_same_rows(detector_rows(bus.payloads(bridge.keys.sensor_block), feed="block"), detector_rows(payloads))
     rows = detector_rows([p for k, p in enumerate(payloads) if k not in lost])
     delivered = set(range(len(steps))) - lost
     want = [k for k in range(len(steps) - 1) if k in delivered and k + 1 in delivered]
@@ -286,14 +306,14 @@ def test_bulk_modulus_detection_does_not_latch_the_leakage_controller():
 
 def test_settings_default_to_the_flow_balance():
     s = FaultDetectorSettings()
-    assert s.method == "flow_balance" and s.flow_calibration == ""
+    assert s.method == "flow_balance" and s.flow_calibration == "" and s.feed == "block"
     with pytest.raises(ValueError):
         FaultDetectorSettings(method="kalman")
 
 
 def test_one_wild_seq_restarts_the_flow_stream_instead_of_dropping_what_follows():
     # Issue 11: one sample with seq = 2**62 made the join drop the next 2970 real samples.
-    det = FaultDetectorService(FaultDetectorSettings(), RecordingSession())
+    det = FaultDetectorService(FaultDetectorSettings(feed="sample"), RecordingSession())
 
     def payload(k):
         return encode(SensorSample(source="sim", seq=k, t=k * 1e-3, p_a=1e6, p_b=1e6, x=0.0, dt=1e-3))

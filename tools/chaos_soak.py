@@ -42,6 +42,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from eha.blocks import BlockBuilder
 from eha.client import request
 from eha.codec import decode_strict, encode
 from eha.keys import Keys
@@ -294,7 +295,8 @@ class Soak:
             self.open_hub()
             note.update(self.through_hub_restart(before, time.monotonic()))
         elif kind == "malformed":
-            keys = [self.rig.sensor_raw, self.rig.actuator_command, self.rig.actuator_state, self.rig.fault_dof,
+            keys = [self.rig.sensor_raw, self.rig.sensor_block, self.rig.actuator_command, self.rig.actuator_state,
+                    self.rig.fault_dof,
                     self.rig.control_status, self.rig.joystick]
             for _ in range(20):
                 for key in keys:
@@ -307,12 +309,14 @@ class Soak:
                 except Exception:
                     pass
         elif kind == "seq-jump":
-            self.session.put(self.rig.sensor_raw, encode(SensorSample(
-                source="simulator", seq=2**62, t=1e9, p_a=1e6, p_b=1e6, x=0.0, dt=1e-3)))
+            wild = SensorSample(source="simulator", seq=2**62, t=1e9, p_a=1e6, p_b=1e6, x=0.0, dt=1e-3)
+            self.session.put(self.rig.sensor_raw, encode(wild))
+            (block,) = BlockBuilder(1).add(wild)  # and as the observers get it
+            self.session.put(self.rig.sensor_block, encode(block))
         elif kind == "big-payload":
             import zenoh
 
-            for key in (self.rig.sensor_raw, self.rig.actuator_command):
+            for key in (self.rig.sensor_raw, self.rig.sensor_block, self.rig.actuator_command):
                 self.session.put(key, bytes(10 * 1024 * 1024), congestion_control=zenoh.CongestionControl.BLOCK)
         elif kind == "disk-full":
             note.update(self.disk_full())

@@ -4,7 +4,9 @@
 (:func:`eha.recordings.iter_messages`) and puts each on its stream's key of
 the target rig, with ``seq`` and ``t`` unchanged and ``source`` prefixed by
 ``replay:`` so that every consumer (and a recorder) can tell replayed data
-from live data.
+from live data. The samples of ``sensor_raw`` are also published again in
+blocks on ``sensor/block``, as the actuator side does (:mod:`eha.blocks`): the
+denoiser and the fault detector subscribe to those.
 
 Timing: message ``i`` is published when the wall clock has advanced by
 ``(t_i - t_0) / speed`` since the first; ``speed=None`` (``--speed max``)
@@ -25,6 +27,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+from .blocks import BlockBuilder
 from .codec import encode
 from .keys import Keys
 from .messages import Sample
@@ -77,9 +80,11 @@ class ReplayResult:
 
 def replay(session: Any, keys: Keys, messages: Iterable[tuple[str, Sample]], speed: float | None,
            clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep,
-           progress: Callable[[ReplayResult], None] | None = None, progress_every: int = 10_000) -> ReplayResult:
+           progress: Callable[[ReplayResult], None] | None = None, progress_every: int = 10_000,
+           block_rows: int = 10) -> ReplayResult:
     """Publish ``(stream, message)`` pairs on ``keys``'s stream keys, paced by sample time.
 
+    ``sensor_raw`` samples also go out as ``sensor_block`` s of ``block_rows``.
     Returns the messages published per stream, the wall time taken and the span of sample time.
     """
     import zenoh
@@ -87,29 +92,40 @@ def replay(session: Any, keys: Keys, messages: Iterable[tuple[str, Sample]], spe
     pacer = Pacer(speed)
     publishers: dict[str, Any] = {}
     result = ReplayResult()
+    blocks = BlockBuilder(block_rows)
+
+    def put(name: str, message: Sample) -> None:
+        pub = publishers.get(name)
+        if pub is None:
+            pub = publishers[name] = session.declare_publisher(
+                getattr(keys, name), congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE, express=False)
+            result.published[name] = 0
+        pub.put(encode(message))
+        result.published[name] += 1
+
     start = clock()
     first_t: float | None = None
     n = 0
     try:
         for name, message in messages:
-            pub = publishers.get(name)
-            if pub is None:
-                pub = publishers[name] = session.declare_publisher(
-                    getattr(keys, name), congestion_control=zenoh.CongestionControl.BLOCK,
-                    reliability=zenoh.Reliability.RELIABLE, express=False)
-                result.published[name] = 0
             wait = pacer.delay(message.t, clock())
             if wait > 0:
                 sleep(wait)
-            source = (REPLAY_PREFIX + message.source)[:64]
-            pub.put(encode(message.model_copy(update={"source": source})))
-            result.published[name] += 1
+            replayed = message.model_copy(update={"source": (REPLAY_PREFIX + message.source)[:64]})
+            put(name, replayed)
+            if name == "sensor_raw":
+                for block in blocks.add(replayed):
+                    put("sensor_block", block)
             first_t = message.t if first_t is None else first_t
             result.span_s = message.t - first_t
             n += 1
             if progress is not None and n % progress_every == 0:
                 result.wall_s = clock() - start
                 progress(result)
+        last = blocks.flush()
+        if last is not None:
+            put("sensor_block", last)
     finally:
         for pub in publishers.values():
             pub.undeclare()

@@ -1,4 +1,9 @@
-"""The denoiser service as a real process: raw samples published here come back denoised."""
+"""The denoiser service as a real process: raw samples published here come back denoised.
+
+The module's denoiser takes ``sensor/raw`` one sample at a time (``feed=sample``), whose
+robustness the tests go through sample by sample; the last test replaces it with the default,
+``sensor/block``, as the simulator and the io-bridge publish it.
+"""
 
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from eha.conditioning.regression import regression_velocity
 from eha.conditioning.streaming import StreamingDenoiser
 
 from eha.client import request, service_status
+from eha.blocks import BlockBuilder
 from eha.codec import encode
 from eha.messages import SCHEMA_VERSION, DenoisedSample, Request, SensorSample
 from eha.services.denoiser.pipeline import ConditioningConfig, ConditioningPipeline, SampleLimits, bad_sample_reason
@@ -32,7 +38,7 @@ DT = 1e-3
 
 @pytest.fixture(scope="module")
 def den(rig):
-    rig.start("denoiser", *(f"conditioning.{k}={v}" for k, v in START.items()))
+    rig.start("denoiser", "feed=sample", *(f"conditioning.{k}={v}" for k, v in START.items()))
     return rig
 
 
@@ -53,11 +59,11 @@ def payload(source: str, seq: int, t: float, p_a: float, p_b: float, x: float) -
                           "p_a": p_a, "p_b": p_b, "x": x, "dt": DT})
 
 
-def publish(rig, payloads: list[bytes]) -> None:
+def publish(rig, payloads: list[bytes], key: str | None = None) -> None:
     import zenoh
 
     # BLOCK: on a loaded machine the default (DROP) may lose samples, which these tests count exactly.
-    pub = rig.session.declare_publisher(rig.keys.sensor_raw, congestion_control=zenoh.CongestionControl.BLOCK)
+    pub = rig.session.declare_publisher(key or rig.keys.sensor_raw, congestion_control=zenoh.CongestionControl.BLOCK)
     try:
         for i, p in enumerate(payloads):
             pub.put(p)
@@ -76,7 +82,7 @@ def counters(rig) -> dict[str, int]:
     return next(s.counters for s in service_status(rig.session, rig.keys) if s.service == "denoiser")
 
 
-def receive(rig, payloads, n_expected: int, settle: float = 0.3) -> list[DenoisedSample]:
+def receive(rig, payloads, n_expected: int, settle: float = 0.3, key: str | None = None) -> list[DenoisedSample]:
     """Publish, wait until the service has published ``n_expected`` rows (its own count), collect.
 
     The count is exact; the service publishes with congestion control BLOCK
@@ -85,7 +91,7 @@ def receive(rig, payloads, n_expected: int, settle: float = 0.3) -> list[Denoise
     out = rig.collect(rig.keys.sensor_denoised, DenoisedSample)
     try:
         before = counters(rig).get("published", 0)
-        publish(rig, payloads)
+        publish(rig, payloads, key)
         deadline = time.monotonic() + 20.0
         while (done := counters(rig).get("published", 0) - before) < n_expected:
             assert time.monotonic() < deadline, f"service published {done} of {n_expected} rows"
@@ -202,6 +208,42 @@ def test_sequence_gap_restarts_the_windows(den):
     assert final.get("duplicates", 0) - after.get("duplicates", 0) == 1
     assert final.get("stream_restarts", 0) - after.get("stream_restarts", 0) == 1
     assert final["restarts"] - restarts == 2  # the jump to 900 and the start-over
+
+
+def blocks_of(source: str, seqs, t, p_a, p_b, x, rows: int = 10) -> list[bytes]:
+    """The ``sensor/block`` payloads an actuator side publishes for these samples."""
+    builder, out = BlockBuilder(rows), []
+    for k in seqs:
+        out += builder.add(SensorSample(source=source, seq=int(k), t=t[k], p_a=p_a[k], p_b=p_b[k], x=x[k], dt=DT))
+    return [encode(b) for b in (*out, builder.flush()) if b is not None]
+
+
+def test_the_default_feed_takes_blocks_with_the_same_rows_gaps_and_bad_samples(den):
+    # Last of the rig tests: replaces the module's sample-fed denoiser with the default one.
+    den.stop("denoiser")
+    den.start("denoiser", *(f"conditioning.{k}={v}" for k, v in START.items()))
+    cfg = ConditioningConfig(**START)
+    n, hot_at = 900, 650
+    t, p_a, p_b, x = signal(n, seed=5)
+    p_hot = p_a.copy()
+    p_hot[hot_at] = 30e6
+    keep = np.r_[0:300, 310:n]  # seqs 300..309 never arrive: the block before them ends early
+    payloads = blocks_of("blocky", keep, t, p_hot, p_b, x)
+    payloads.insert(5, b"\x93garbage")
+    payloads.insert(9, msgpack.packb({"schema": "sensor.block", "version": SCHEMA_VERSION, "source": "blocky"}))
+    want = {}
+    for a, b in ((0, 300), (310, hot_at), (hot_at + 1, n)):
+        want |= expected(cfg, a, t[a:b], p_a[a:b], p_b[a:b], x[a:b])
+    before = counters(den)
+    got = receive(den, payloads, len(want), key=den.keys.sensor_block)
+    after = counters(den)
+    assert_rows(got, want, "blocky", cfg.output_delay)
+
+    def delta(name):
+        return after.get(name, 0) - before.get(name, 0)
+
+    assert delta(f"dropped:{den.keys.sensor_block}") == 2 and delta(f"received:{den.keys.sensor_block}") == 89
+    assert delta("bad:out_of_range") == 1 and delta("sequence_gaps") == 2 and delta("samples") == n - 10 - 1
 
 
 # -- the pipeline in process (no rig needed) ------------------------------------------------------

@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 
+from eha.blocks import BlockBuilder
 from eha.client import request, service_status
 from eha.codec import encode
 from eha.detection.calibration import calibrate
@@ -164,9 +165,11 @@ def test_raw_input_is_conditioned_by_the_service(det, model, tmp_path):
     col = rig.collect(rig.keys.fault_dof, FaultStatus)
     try:
         x = np.concatenate((healthy(3000, 11), faulty(3000, 11))) * 1e6
-        publish(rig, rig.keys.sensor_raw,
-                [encode(SensorSample(source="raw", seq=k, t=k * DT, p_a=1e6, p_b=float(x[k]), x=0.1, dt=DT))
-                 for k in range(x.size)])
+        # sensor/block, the default feed, as the simulator publishes it.
+        builder, blocks = BlockBuilder(10), []
+        for k in range(x.size):
+            blocks += builder.add(SensorSample(source="raw", seq=k, t=k * DT, p_a=1e6, p_b=float(x[k]), x=0.1, dt=DT))
+        publish(rig, rig.keys.sensor_block, [encode(b) for b in blocks])
         got = col.wait_for(lambda xs: any(m.source == "fd-raw" and m.detected for m in xs), 20.0)
     finally:
         col.close()

@@ -93,16 +93,15 @@ def test_replay_at_max_speed_reproduces_the_live_detections(rig, tmp_path):
         got = replayed.wait_for(lambda xs: len(xs) >= len(expected), 60.0)
         # The samples after the last complete block may reach the detector's worker in a later
         # wake-up than that block's status: wait until it has taken as many as were replayed.
-        replayed_n = {name: sum(m.t >= t_start for m in recorded[name]) for name in INPUTS}
-        c = wait_until(lambda: counters(other, "fault-detector"),
-                       lambda c: all(c.get(f"received:{getattr(other.keys, n)}", 0) >= replayed_n[n] for n in INPUTS),
+        # (The replay publishes them again in blocks, which the detector takes: its sample count.)
+        replayed_n = sum(m.t >= t_start for m in recorded["sensor_raw"])
+        c = wait_until(lambda: counters(other, "fault-detector"), lambda c: c.get("samples", 0) >= replayed_n,
                        10.0, "every replayed sample received")
     finally:
         replayed.close()
         stop_processes([rig.procs.pop("replay-target")])
     # Nothing lost at --speed max: the detector received every replayed message, without a hole.
-    for name in INPUTS:
-        assert c[f"received:{getattr(other.keys, name)}"] == replayed_n[name], (name, c)
+    assert c["samples"] == replayed_n and c[f"received:{other.keys.sensor_block}"] == -(-replayed_n // 10), c
     assert c.get("sequence_gaps", 0) == 0
     assert any(m.detected and m.fault_type == "internal_leakage" for m in expected)
     strip = {"source", "seq"}  # the fresh detector numbers its statuses from 1

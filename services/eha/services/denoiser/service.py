@@ -1,20 +1,22 @@
 """Denoiser service: raw sensor samples in, denoised pressures and rod derivatives out.
 
-Subscribes ``sensor/raw`` (:class:`~eha.messages.SensorSample`) and publishes
-one :class:`~eha.messages.DenoisedSample` per raw sample on ``sensor/denoised``,
+Subscribes ``sensor/block`` (:class:`~eha.messages.SensorBlock`, the actuator
+side's samples in blocks; with ``feed = "sample"``, ``sensor/raw`` one
+:class:`~eha.messages.SensorSample` at a time) and publishes one
+:class:`~eha.messages.DenoisedSample` per raw sample on ``sensor/denoised``,
 with the raw sample's ``source``, ``seq`` and ``t``, ``output_delay`` samples
 after it arrived (alignment: :mod:`eha.services.denoiser.pipeline`).
 
-Zenoh files the samples in a bounded ring (``queue_size``; when it is full the
-oldest waiting sample is dropped, which the stream then shows as a sequence
+Zenoh files the messages in a bounded ring (``queue_size``; when it is full the
+oldest waiting one is dropped, which the stream then shows as a sequence
 gap); a worker thread wakes every ``batch_wait_s``, decodes, checks and
 processes whatever has arrived, as one block.
 
-* A payload that is not a valid ``SensorSample`` is dropped by the decoder
-  (``dropped:<key>``, reason logged); a bad sample, non-finite (which fails
-  decoding too) or outside :class:`SampleLimits`, is also counted as
-  ``bad_samples`` and ``bad:non_finite`` / ``bad:out_of_range``. Neither is
-  ever published.
+* A payload that is not a valid ``SensorBlock`` (``SensorSample``) is dropped by
+  the decoder (``dropped:<key>``, reason logged); a bad sample, non-finite
+  (which fails decoding too; counted apart for the sample feed) or outside
+  :class:`SampleLimits`, is also counted as ``bad_samples`` and
+  ``bad:non_finite`` / ``bad:out_of_range``. Neither is ever published.
 * The estimators assume uniform sampling, so every hole in the sequence (a
   missing or dropped sample) restarts them: ``sequence_gaps`` counts the
   holes, ``restarts`` every restart, ``discarded`` the rows held back at a
@@ -41,6 +43,7 @@ import msgpack
 import numpy as np
 from pydantic import Field, ValidationError
 
+from eha.blocks import FeedSettings, decode_rows, feed_key
 from eha.messages import DenoisedSample, Request, SensorSample
 from eha.service import Service, service_main
 from eha.services.denoiser.pipeline import (
@@ -55,10 +58,11 @@ from eha.settings import ServiceSettings
 log = logging.getLogger(__name__)
 
 
-class DenoiserSettings(ServiceSettings):
+class DenoiserSettings(ServiceSettings, FeedSettings):
     conditioning: ConditioningConfig = Field(default_factory=ConditioningConfig)
     limits: SampleLimits = Field(default_factory=SampleLimits)
-    queue_size: int = Field(default=8192, ge=16, description="raw samples Zenoh buffers for the worker")
+    queue_size: int = Field(default=8192, ge=16, description="messages (blocks, or samples) Zenoh buffers "
+                            "for the worker")
     batch_wait_s: float = Field(default=0.004, gt=0, le=0.1,
                                 description="the worker wakes this often and processes what has arrived [s]")
     log_interval_s: float = Field(default=5.0, gt=0, description="least time between two gap log lines")
@@ -82,6 +86,7 @@ class DenoiserService(Service):
         self._stream: tuple[str, float] | None = None  # (source, dt) of the current stream
         self._last_seq = -1
         self._last_log = -math.inf
+        self._key = feed_key(self.keys, settings.feed)
 
     # -- wiring ---------------------------------------------------------------------
     def setup(self) -> None:
@@ -94,8 +99,7 @@ class DenoiserService(Service):
         # A ring inside Zenoh, drained by the worker: no Python callback (and no thread wake-up) per
         # sample, and a worker that falls behind loses the oldest samples rather than holding up
         # Zenoh's receive path (and, through the hub, the loop that publishes them).
-        self._sub = self.session.declare_subscriber(self.keys.sensor_raw,
-                                                    zenoh.handlers.RingChannel(self.cfg.queue_size))
+        self._sub = self.session.declare_subscriber(self._key, zenoh.handlers.RingChannel(self.cfg.queue_size))
         self._declared.append(self._sub)
         self.start_worker(self._work, "worker")
         self.command("denoiser", "config", self._cmd_config)
@@ -105,7 +109,7 @@ class DenoiserService(Service):
     def _work(self) -> None:
         # Wakes every batch_wait_s and takes what has arrived as one block: per-sample overhead
         # dominates one-sample blocks (docs/services.md, "Cost at 1 kHz").
-        key = self.keys.sensor_raw
+        key = self._key
         while not self.stop_event.wait(self.cfg.batch_wait_s):
             payloads = []
             while len(payloads) < 4096:
@@ -123,17 +127,19 @@ class DenoiserService(Service):
                 self.count("worker_error")
                 log.exception("%s: processing failed", self.instance)
 
-    def _decode(self, payload: bytes) -> SensorSample | None:
-        msg = self.decoder.decode(self.keys.sensor_raw, SensorSample, payload)
-        if msg is None:
-            if self._non_finite(payload):
-                self._bad("non_finite")
-            return None
-        reason = bad_sample_reason(msg.p_a, msg.p_b, msg.x, self.cfg.limits)
-        if reason is not None:
-            self._bad(reason)
-            return None
-        return msg
+    def _decode(self, payload: bytes) -> list:
+        """The payload's plausible samples (``SensorSample`` s or a block's rows), in order."""
+        rows = decode_rows(self.decoder, self._key, self.cfg.feed, payload)
+        if not rows and self.cfg.feed == "sample" and self._non_finite(payload):
+            self._bad("non_finite")
+        good = []
+        for msg in rows:
+            reason = bad_sample_reason(msg.p_a, msg.p_b, msg.x, self.cfg.limits)
+            if reason is not None:
+                self._bad(reason)
+            else:
+                good.append(msg)
+        return good
 
     @staticmethod
     def _non_finite(payload: bytes) -> bool:
@@ -164,11 +170,8 @@ class DenoiserService(Service):
             self.count("discarded", self._pipeline.reset())
 
     def _process(self, payloads: list[bytes]) -> None:
-        rows: list[SensorSample] = []
-        for payload in payloads:
-            msg = self._decode(payload)
-            if msg is None:
-                continue
+        rows: list = []
+        for msg in (m for payload in payloads for m in self._decode(payload)):
             stream = (msg.source, msg.dt)
             if self._pipeline is None or stream != self._stream or msg.seq < self._last_seq:
                 self._run(rows)
@@ -193,7 +196,7 @@ class DenoiserService(Service):
             rows.append(msg)
         self._run(rows)
 
-    def _run(self, rows: list[SensorSample]) -> None:
+    def _run(self, rows: list) -> None:
         if not rows:
             return
         pipe = self._pipeline

@@ -4,22 +4,26 @@ Two methods, selected by the setting ``method``:
 
 ``flow_balance`` (default)
     The volumetric balance of the closed chamber
-    (:mod:`eha.detection.flow_balance`): subscribes ``sensor/raw``
-    (:class:`~eha.messages.SensorSample`, which carries the command the
-    actuator side applied, after hold, clamp and trip), pairs every sample
+    (:mod:`eha.detection.flow_balance`): subscribes ``sensor/block``
+    (:class:`~eha.messages.SensorBlock`, the actuator side's samples in blocks;
+    with ``feed = "sample"``, ``sensor/raw`` one :class:`~eha.messages.SensorSample`
+    at a time); every sample carries the command the
+    actuator side applied, after hold, clamp and trip. It pairs every sample
     with the command applied over its period (reported by the next sample)
     and publishes one :class:`~eha.messages.FaultStatus` per completed block
     (every 0.5 s), see :mod:`eha.services.fault_detector.flow`.
 ``fractal``
     The fractal/wavelet DoF of thesis chapter 4: subscribes ``sensor/denoised``
     (:class:`~eha.messages.DenoisedSample`, the denoiser's output; default) or
-    ``sensor/raw`` (conditioned here), selected by ``input``, and publishes one
+    the raw samples (conditioned here; ``sensor/block``, or ``sensor/raw`` by
+    ``feed`` as above), selected by ``input``, and publishes one
     status per update of the online fault decision (every fractal point and
     every level-4 coefficient: 1/512 and 1/16 of the samples), see
-    :mod:`eha.services.fault_detector.monitor`.  Samples wait in Zenoh's
+    :mod:`eha.services.fault_detector.monitor`.  Messages wait in Zenoh's
     bounded FIFO channel (``queue_size``) instead of a Python callback per
-    sample: at 1 kHz the per-sample callback alone cost 7.9 % of a core, the
-    channel 4.4 % (``docs/fault_detection.md``).
+    message: at 1 kHz the per-sample callback alone cost 7.9 % of a core, the
+    channel 4.4 % (``docs/fault_detection.md``); a block per 10 samples cuts
+    the wake-ups and decodes tenfold (``docs/architecture.md``).
 
 A worker thread wakes every ``batch_s``, takes what has arrived and processes
 it in blocks.  Nothing is skipped silently: a sample lost anywhere upstream
@@ -50,7 +54,8 @@ from pydantic import Field
 
 from eha.detection.dof import DegreeOfFault
 from eha.detection.flow_balance import FlowBalanceModel, default_model
-from eha.messages import DenoisedSample, Request, SensorSample
+from eha.blocks import FeedSettings, decode_rows, feed_key
+from eha.messages import DenoisedSample, Request
 from eha.service import Service, service_main
 from eha.sanity import SampleLimits, SequenceSettings, SourceSequence, bad_sample_reason
 from eha.services.fault_detector.flow import FlowMonitor, FlowRows
@@ -77,7 +82,7 @@ def load_flow_model(path: str) -> FlowBalanceModel:
     return default_model()
 
 
-class FaultDetectorSettings(ServiceSettings):
+class FaultDetectorSettings(ServiceSettings, FeedSettings):
     method: Literal["flow_balance", "fractal"] = Field(
         default="flow_balance", description="flow_balance: closed-chamber volume balance (sensor/raw with "
         "the applied command it carries); fractal: the fractal/wavelet DoF of thesis ch. 4")
@@ -89,7 +94,7 @@ class FaultDetectorSettings(ServiceSettings):
     limits: SampleLimits = Field(default_factory=SampleLimits)
     sequence: SequenceSettings = Field(default_factory=SequenceSettings,
                                        description="flow balance: when a seq jump is a restart of the source")
-    queue_size: int = Field(default=16384, ge=16, description="capacity of the sample channel / queue")
+    queue_size: int = Field(default=16384, ge=16, description="capacity of the channel (messages)")
     dormant_status_every: int = Field(default=1000, ge=1, description="samples between dormant statuses")
     batch_s: float = Field(default=0.02, ge=0, le=1.0, description="worker wake-up period [s]: "
                            "samples are processed in blocks (the DoF changes every 16 samples)")
@@ -114,16 +119,14 @@ class FaultDetectorService(Service):
         self._since_dormant_status = 0
         self._sequence = SourceSequence(settings.sequence)
         name = settings.instance or self.name
+        self._raw_key = feed_key(self.keys, settings.feed)
         if settings.method == "flow_balance":
             self.flow_model = load_flow_model(settings.flow_calibration)
             self.monitor = FlowMonitor(self.flow_model, name)
             return
         self.model = load_model(settings.calibration)
         self.monitor = FaultMonitor(self.model, settings.input, name, settings.max_bridge)
-        if settings.input == "raw":
-            self._key, self._model_cls = self.keys.sensor_raw, SensorSample
-        else:
-            self._key, self._model_cls = self.keys.sensor_denoised, DenoisedSample
+        self._key = self._raw_key if settings.input == "raw" else self.keys.sensor_denoised
 
     def setup(self) -> None:
         if self.cfg.method == "flow_balance":
@@ -137,8 +140,7 @@ class FaultDetectorService(Service):
     def _setup_flow(self) -> None:
         import zenoh
 
-        self._sub = self.session.declare_subscriber(self.keys.sensor_raw,
-                                                    zenoh.handlers.FifoChannel(self.cfg.queue_size))
+        self._sub = self.session.declare_subscriber(self._raw_key, zenoh.handlers.FifoChannel(self.cfg.queue_size))
         self._declared.append(self._sub)
         self.start_worker(self._work_flow, "worker")
 
@@ -149,7 +151,7 @@ class FaultDetectorService(Service):
                 sample = self._sub.try_recv()
                 if sample is None:
                     break
-                if not self.oversize(self.keys.sensor_raw, sample.payload):
+                if not self.oversize(self._raw_key, sample.payload):
                     payloads.append(sample.payload.to_bytes())
             if not payloads:
                 continue
@@ -168,13 +170,10 @@ class FaultDetectorService(Service):
         the sequence to catch up (one ``seq = 2**62`` would otherwise drop everything after it).
         """
         msgs, restarts = [], set()
-        for p in payloads:
-            m = self._checked(self.keys.sensor_raw, SensorSample, p)
-            if m is None:
-                continue
+        for m in (m for p in payloads for m in self._checked(self._raw_key, p)):
             verdict = self._sequence.check(m.source, m.seq, m.t, m.dt)
             if verdict == "duplicate":
-                self.decoder.reject(self.keys.sensor_raw, f"seq {m.seq} repeated")
+                self.decoder.reject(self._raw_key, f"seq {m.seq} repeated")
                 continue
             if verdict == "restart":
                 self.count("source_restarts")
@@ -216,17 +215,22 @@ class FaultDetectorService(Service):
         # decidable fraction = 1 - undecidable / published (also in every FaultStatus)
         self.count("undecidable", sum(not s.decidable for s in out))
 
-    def _checked(self, key, model_cls, payload):
-        """Decoded sample, or None (malformed: counted by the decoder; implausible: ``bad_samples``)."""
-        msg = self.decoder.decode(key, model_cls, payload)
-        if msg is None:
-            return None
-        reason = bad_sample_reason(msg.p_a, msg.p_b, msg.x, self.cfg.limits)
-        if reason is not None:
-            self.count("bad_samples")
-            self.count(f"bad:{reason}")
-            return None
-        return msg
+    def _checked(self, key: str, payload: bytes) -> list:
+        """The payload's plausible samples (malformed: counted by the decoder; implausible: ``bad_samples``)."""
+        if key == self.keys.sensor_denoised:
+            msg = self.decoder.decode(key, DenoisedSample, payload)
+            msgs = [] if msg is None else [msg]
+        else:
+            msgs = decode_rows(self.decoder, key, self.cfg.feed, payload)
+        good = []
+        for msg in msgs:
+            reason = bad_sample_reason(msg.p_a, msg.p_b, msg.x, self.cfg.limits)
+            if reason is not None:
+                self.count("bad_samples")
+                self.count(f"bad:{reason}")
+            else:
+                good.append(msg)
+        return good
 
     def _dormant_tick(self, samples: int) -> None:
         self._since_dormant_status += samples
@@ -269,7 +273,7 @@ class FaultDetectorService(Service):
                 log.exception("%s: processing failed", self.instance)
 
     def _process(self, payloads: list[bytes]) -> None:
-        msgs = [m for m in (self._checked(self._key, self._model_cls, p) for p in payloads) if m is not None]
+        msgs = [m for p in payloads for m in self._checked(self._key, p)]
         self.count("samples", len(msgs))
         if self.monitor.dormant:
             self._dormant_tick(len(msgs))

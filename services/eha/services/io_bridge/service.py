@@ -8,7 +8,10 @@ functions), and at the next deadline applies the newest
 :class:`~eha.safety.CommandGuard` (the command answering sample k acts over
 the period after k, as in the simulator's real-time mode). It publishes
 :class:`~eha.messages.ActuatorState` every ``state_every`` samples and answers
-``actuator/cmd/arm`` and ``actuator/cmd/disarm``. Sample ``k`` carries what
+``actuator/cmd/arm`` and ``actuator/cmd/disarm``. Every ``block_rows`` samples
+it publishes them again as one :class:`~eha.messages.SensorBlock` on
+``sensor/block``, for the observers (:mod:`eha.blocks`), after the deadline's
+write. Sample ``k`` carries what
 was written to the outputs at the deadline after sample ``k - 1`` and the
 guard state after that write (``applied_*``, ``armed``, ``tripped``; see
 :class:`~eha.messages.SensorSample`).
@@ -34,6 +37,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from eha.blocks import BlockBuilder, BlockSettings
 from eha.hardware import SAFE_OUTPUTS, HardwareError, Outputs, make_hardware
 from eha.hardware.encoder import EncoderSettings
 from eha.hardware.interface import (
@@ -57,7 +61,7 @@ log = logging.getLogger(__name__)
 SAMPLE_TIMES = 4096  # > 1 s at the highest rate: any answer to an older sample is stale
 
 
-class IoBridgeSettings(ServiceSettings, PacingSettings):
+class IoBridgeSettings(ServiceSettings, PacingSettings, BlockSettings):
     hardware: Literal["fake", "pi"] = Field(
         default="fake", description="pi: the rig (smbus2 + lgpio); fake: register-level fakes (laptop, tests)"
     )
@@ -103,6 +107,8 @@ class IoBridgeService(Service):
         self._lock = threading.Lock()
         self._t0 = time.perf_counter()
         self._seq = 0
+        self._blocks = BlockBuilder(settings.block_rows)
+        self._pending_blocks: tuple = ()
         self._t = 0.0
         self._arm_seq = -1
         self._last_reply_to = -1
@@ -236,6 +242,7 @@ class IoBridgeService(Service):
             )
             self._sample_times[self._seq % SAMPLE_TIMES] = (self._seq, t, time.perf_counter())
         self.publish(self.keys.sensor_raw, sample)
+        self._pending_blocks = self._blocks.add(sample)
         self.count("samples")
 
     def _apply(self) -> None:
@@ -277,6 +284,17 @@ class IoBridgeService(Service):
         # a timerfd wait ends at its deadline, at most one period later. Closed when the loop ends.
         with Pacer(self.cfg.pacing, self.cfg.spin_tail_s, sleep=self.stop_event.wait) as pacer:
             self._loop(pacer)
+        self._publish_blocks((self._blocks.flush(),))
+
+    def _publish_blocks(self, blocks) -> None:
+        for block in blocks:
+            if block is not None:
+                self.publish(self.keys.sensor_block, block)
+
+    def _publish_pending_blocks(self) -> None:
+        """Publish the blocks the last sample completed (once: a failed read adds none)."""
+        blocks, self._pending_blocks = self._pending_blocks, ()
+        self._publish_blocks(blocks)
 
     def _loop(self, pacer: Pacer) -> None:
         self._t0 = time.perf_counter()
@@ -294,6 +312,8 @@ class IoBridgeService(Service):
                 self.count("overruns")
                 next_deadline = time.perf_counter()
             self._apply()
+            # After the deadline's write, not between the sample and the command's arrival.
+            self._publish_pending_blocks()
 
     def safe_state(self) -> None:
         with self._lock:

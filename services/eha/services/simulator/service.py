@@ -4,7 +4,10 @@ It publishes :class:`~eha.messages.SensorSample` on ``sensor/raw`` exactly as th
 Raspberry Pi I/O bridge does (ADC codes converted by the same functions), takes
 :class:`~eha.messages.ActuatorCommand` from ``actuator/command`` through the
 same :class:`~eha.safety.CommandGuard`, and adds what a rig cannot: the true
-plant state on ``sim/truth`` and fault injection on ``sim/cmd/*``.
+plant state on ``sim/truth`` and fault injection on ``sim/cmd/*``. Like the I/O
+bridge, it publishes its samples again every ``block_rows`` samples as one
+:class:`~eha.messages.SensorBlock` on ``sensor/block``, for the observers
+(:mod:`eha.blocks`).
 
 Sample ``k`` carries the guard output the plant was stepped with between
 sample ``k - 1`` and sample ``k`` (``applied_*``, ``armed``, ``tripped``; see
@@ -49,6 +52,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from eha.blocks import BlockBuilder, BlockSettings
 from eha.messages import ActuatorCommand, ActuatorState, PlantTruth, Request, SensorSample
 from eha.pacing import Pacer, PacingSettings
 from eha.plant import EHAPlant, PlantParams, SensorConfig, SensorModel
@@ -61,7 +65,7 @@ from eha.settings import ServiceSettings
 log = logging.getLogger(__name__)
 
 
-class SimulatorSettings(ServiceSettings, PacingSettings):
+class SimulatorSettings(ServiceSettings, PacingSettings, BlockSettings):
     rate_hz: float = Field(default=1000.0, gt=0, le=20000, description="sensor sample rate [Hz]")
     timing: Literal["realtime", "paced", "lockstep", "free"] = "realtime"
     seed: int = Field(default=0, ge=0, description="noise seed: identical seed -> identical output")
@@ -100,6 +104,7 @@ class SimulatorService(Service):
         self._answered = threading.Condition(self._lock)
         self._t = 0.0
         self._seq = 0
+        self._blocks = BlockBuilder(settings.block_rows)
         self._last_reply_to = -1
         # When each sample of the last few seconds was published (ring by seq): the latency of
         # a command is taken against its own sample, a late one included.
@@ -258,6 +263,12 @@ class SimulatorService(Service):
         # Built here, not in __init__: the timerfd is the loop thread's, closed when the loop ends.
         with Pacer(self.cfg.pacing, self.cfg.spin_tail_s) as pacer:
             self._loop(pacer)
+        self._publish_blocks((self._blocks.flush(),))
+
+    def _publish_blocks(self, blocks) -> None:
+        for block in blocks:
+            if block is not None:
+                self.publish(self.keys.sensor_block, block)
 
     def _loop(self, pacer: Pacer) -> None:
         timing = self.cfg.timing
@@ -274,6 +285,7 @@ class SimulatorService(Service):
             if hops is not None:
                 hops.mark("published", sample.seq)
             self.publish(self.keys.sensor_raw, sample)
+            blocks = self._blocks.add(sample)
             if truth is not None:
                 self.publish(self.keys.sim_truth, truth)
             k = sample.seq
@@ -327,6 +339,9 @@ class SimulatorService(Service):
             if hops is not None:
                 hops.mark("applied", k)
             self._step(k)
+            # After the step, where the controller (composed: in this process) has answered k
+            # and is idle, not while it computes.
+            self._publish_blocks(blocks)
 
     def _step(self, k: int) -> None:
         """Step the plant over sample ``k``'s period with the guard output; publish the state when due."""
