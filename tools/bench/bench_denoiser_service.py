@@ -6,17 +6,20 @@
    1 kHz), against the baseline measured in the same run: decode one
    ``SensorSample`` and encode one ``DenoisedSample`` with pydantic (the
    per-message codec cost).  Best of ``--repeat``.
-2. Real processes: the denoiser and a bare subscriber of ``sensor/raw``
-   (``tools/bench/bench_fault_detector.py``'s baseline: a FIFO channel
-   drained every ``--bare-period``, msgpack-unpacked), both at once, fed a
-   paced 1 kHz stream by an express publisher; CPU time of both from /proc
-   over the same interval (Linux), with the service's defaults or ``--set``.  The ratio to the bare
-   subscriber is meaningful on a busy machine, the absolute shares only on an
+2. Real processes: the denoiser and bare subscribers of ``sensor/raw`` and
+   ``sensor/block`` (``tools/bench/bench_fault_detector.py``'s baseline: a FIFO
+   channel drained every ``--bare-period``, msgpack-unpacked), all at once, fed
+   a paced 1 kHz stream as the simulator publishes it (every sample, and every
+   10 samples a block); CPU time of each from /proc over the same interval
+   (Linux), with the service's defaults (``feed = "block"``) or ``--set``
+   (``feed=sample``: ``sensor/raw``).  The ratio to the bare subscriber of the
+   samples is meaningful on a busy machine, the absolute shares only on an
    idle one.
 
 Usage (re-run on an idle machine for absolute figures)::
 
     python tools/bench/bench_denoiser_service.py --repeat 3 --seconds 20
+    python tools/bench/bench_denoiser_service.py --repeat 3 --seconds 20 --set feed=sample
 """
 
 from __future__ import annotations
@@ -27,20 +30,34 @@ import time
 
 import numpy as np
 
+from eha.blocks import BlockBuilder
 from eha.codec import decode_strict, encode
 from eha.messages import DenoisedSample, SensorSample
 
 
-def payloads(n: int) -> list[bytes]:
+def samples(n: int) -> list[SensorSample]:
     rng = np.random.default_rng(0)
     t = np.arange(n) * 1e-3
     p_a = 2e6 + 5e5 * np.sin(2 * np.pi * t) + 2e5 * rng.standard_normal(n)
-    return [encode(SensorSample(source="sim", seq=k, t=t[k], p_a=p_a[k], p_b=1e6, x=0.1 + 1e-3 * np.sin(t[k]),
-                                dt=1e-3)) for k in range(n)]
+    return [SensorSample(source="sim", seq=k, t=t[k], p_a=p_a[k], p_b=1e6, x=0.1 + 1e-3 * np.sin(t[k]), dt=1e-3)
+            for k in range(n)]
 
 
-def in_process(n: int, repeat: int, block: int) -> tuple[float, float]:
-    """(service work, codec baseline) in microseconds per sample, ``block`` samples per call."""
+def payloads(n: int) -> list[bytes]:
+    return [encode(s) for s in samples(n)]
+
+
+def one_block(rows: list[SensorSample]):
+    builder = BlockBuilder(len(rows))
+    (block,) = (b for s in rows for b in builder.add(s))
+    return block
+
+
+def in_process(n: int, repeat: int, block: int, feed: str = "sample") -> tuple[float, float]:
+    """(service work, codec baseline) in microseconds per sample, ``block`` samples per call.
+
+    ``feed = "block"``: the call's samples arrive as one ``sensor/block`` payload.
+    """
     from eha.services.denoiser.service import DenoiserService, DenoiserSettings
 
     class _Session:  # publish() goes here: counts only
@@ -51,13 +68,19 @@ def in_process(n: int, repeat: int, block: int) -> tuple[float, float]:
             pass
 
     data = payloads(n)
+    rows = samples(n)
+    calls = [[encode(one_block(rows[i:i + block]))] if feed == "block" else data[i:i + block]
+             for i in range(200, n, block)]
     best_work = best_base = float("inf")
     for _ in range(repeat):
-        svc = DenoiserService(DenoiserSettings(), _Session())
+        svc = DenoiserService(DenoiserSettings(feed="sample"), _Session())
         svc._process(data[:200])  # warm-up: kernels and wavelet plans
+        if feed == "block":  # the same stream goes on in blocks
+            svc.cfg = svc.cfg.model_copy(update={"feed": "block"})
+            svc._key = svc.keys.sensor_block
         t0 = time.thread_time()
-        for i in range(200, n, block):
-            svc._process(data[i:i + block])
+        for call in calls:
+            svc._process(call)
         best_work = min(best_work, (time.thread_time() - t0) / (n - 200))
         out = DenoisedSample(source="sim", seq=1, t=0.0, p_a=1.0, p_b=1.0, x=0.1, velocity=0.0,
                              acceleration=0.0, jerk=0.0, delay=96)
@@ -80,18 +103,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", action="append", default=[], help="denoiser setting key=value")
     parser.add_argument("--bare-period", type=float, default=0.01, help="drain period of the bare subscriber [s]")
     args = parser.parse_args(argv)
-    for block in (4, 10, 20):
-        work, base = in_process(args.samples, args.repeat, block)
-        print(f"in process, {block} samples per call: {work:.1f} us/sample (pydantic codec baseline {base:.1f} us, "
+    for feed, block in (("sample", 4), ("sample", 10), ("sample", 20), ("block", 10)):
+        work, base = in_process(args.samples, args.repeat, block, feed)
+        what = "one 10-row block" if feed == "block" else f"{block} samples"
+        print(f"in process, {what} per call: {work:.1f} us/sample (pydantic codec baseline {base:.1f} us, "
               f"ratio {work / base:.2f}); at 1 kHz {work / 10:.1f} % of a core")
     if not args.skip_zenoh:
-        from bench_fault_detector import measure, report
+        from bench_fault_detector import measure, report, schedule
 
         n = int((args.seconds + args.warmup) * 1000)
-        data = payloads(n)
-        runs = [measure("denoiser", args.set, "sensor_raw", data, 1000.0, args.warmup, args.bare_period)
+        plan = schedule(samples(n), "sensor_raw", 10)
+        runs = [measure("denoiser", args.set, plan, 1000.0, args.warmup, args.bare_period)
                 for _ in range(args.repeat)]
-        report(f"denoiser {' '.join(args.set) or '(defaults)'}", runs)
+        report(f"denoiser {' '.join(args.set) or '(defaults: feed block)'}", runs)
     return 0
 
 
