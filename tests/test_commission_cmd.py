@@ -44,12 +44,21 @@ def test_commission_writes_the_model_the_library_fits(recordings, tmp_path):
     res = CliRunner().invoke(app, ["commission", *map(str, recordings), "-o", str(out)])
     assert res.exit_code == 0, res.output
     assert "leak threshold" in res.output and "held out" in res.output
+    assert "warning" not in res.output  # 0.21 L/min, below the default --max-threshold of 0.5
     model = FlowBalanceModel.model_validate_json(out.read_text())
     library, _ = commission_rig(RIG)
     # the same records but the one row each recording loses to the pairing of samples with commands
     for field in ("A_a", "A_b", "tau_m", "motor_zeta", "min_dp"):
         assert getattr(model.settings, field) == pytest.approx(getattr(library.settings, field), rel=2e-3), field
     assert model.threshold_lpm == pytest.approx(library.threshold_lpm, rel=0.05)
+
+
+def test_commission_warns_when_the_threshold_is_above_what_the_user_needs(recordings, tmp_path):
+    out = tmp_path / "flow.json"
+    res = CliRunner().invoke(app, ["commission", *map(str, recordings), "-o", str(out), "--max-threshold", "0.1"])
+    assert res.exit_code == 0, res.output
+    model = FlowBalanceModel.model_validate_json(out.read_text())  # written anyway
+    assert f"leak threshold {model.threshold_lpm:.3f} L/min is above --max-threshold 0.1" in res.output
 
 
 def test_commission_refuses_recordings_without_the_applied_command(tmp_path):

@@ -66,6 +66,9 @@ def commission(
     output: Path = typer.Option(..., "-o", "--output", help="Flow-balance model JSON to write."),
     plate: Optional[Path] = typer.Option(
         None, "--plate", help="Plate data JSON (FlowBalanceSettings fields; default: the simulated rig's)."),
+    max_threshold: float = typer.Option(
+        0.5, "--max-threshold", min=0.0,
+        help="Warn when the leak threshold comes out above this [L/min at dp_ref]: smaller leaks go undetected."),
 ) -> None:
     """Self-calibrate the flow-balance leak detector from healthy recordings of the rig."""
     from pydantic import ValidationError
@@ -98,7 +101,13 @@ def commission(
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(model.model_dump_json(indent=2) + "\n")
     lo, hi = model.beta_band
-    band = "not identifiable (bulk-modulus decision off)" if hi >= 1e15 else f"{lo / 1e6:.0f}-{hi / 1e6:.0f} MPa"
+    band = f"{lo / 1e6:.0f}-{hi / 1e6:.0f} MPa" if model.beta_identified else "not identifiable (bulk-modulus decision off)"
     typer.echo(f"commissioned on {len(records)} runs, {seconds:.0f} s: leak threshold {model.threshold_lpm:.3f} L/min "
                f"at {model.settings.dp_ref / 1e6:g} MPa, bulk-modulus band {band} -> {output}")
     typer.echo(model.source)
+    if model.threshold_lpm > max_threshold:
+        # Written anyway: it is what the healthy runs support; the warning says what it cannot do.
+        typer.secho(f"warning: the leak threshold {model.threshold_lpm:.3f} L/min is above --max-threshold "
+                    f"{max_threshold:g} L/min: a smaller leak will not be detected on this rig. The healthy estimate "
+                    "of some commissioning motion scatters that far; record more loaded motion (0.2 MPa or more "
+                    "across the piston) and check the transducers.", fg=typer.colors.YELLOW, err=True)

@@ -159,6 +159,11 @@ class FlowBalanceSettings(BaseModel):
         return max(self.window_blocks(), int(round(self.max_window_s / self.block_s)))
 
 
+#: The ``beta_band`` of a rig whose healthy records gave no well-excited bulk-modulus estimate:
+#: every estimate is inside it, so no bulk-modulus change is ever decided.
+BETA_BAND_OFF = (1.0, 1e15)
+
+
 class FlowBalanceModel(BaseModel):
     """Calibrated flow-balance detector: settings, healthy bands and the DoF map (versioned JSON)."""
 
@@ -191,6 +196,11 @@ class FlowBalanceModel(BaseModel):
         if not self.beta_band[0] < self.beta_band[1]:
             raise ValueError("beta_band must be (low, high) with low < high")
         return self
+
+    @property
+    def beta_identified(self) -> bool:
+        """False when calibration found no bulk modulus to judge (``beta_band`` is :data:`BETA_BAND_OFF`)."""
+        return self.beta_band[1] < BETA_BAND_OFF[1]
 
     def dof(self, leak_lpm):
         """DoF of a leak estimate: the table, linear between points, last slope beyond, in [0, 1]."""
@@ -738,7 +748,7 @@ def calibrate_flow_balance(records, dt, settings=FlowBalanceSettings(), quantile
         note += f"bulk modulus (median of {beta_points}) q = {lo / 1e6:.0f}-{hi / 1e6:.0f} MPa"
     else:
         # No well-excited bulk-modulus estimate: bulk-modulus changes cannot be judged.
-        band = (1.0, 1e15)
+        band = BETA_BAND_OFF
         note += "bulk modulus not identifiable from these records (bulk-modulus decision disabled)"
     return FlowBalanceModel(settings=settings, threshold_lpm=thr, beta_band=band, dof_table=dof_table,
                             beta_points=beta_points,
@@ -938,7 +948,7 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
         update["threshold_lpm"] = max(model.threshold_lpm, (1.0 + margin) * q)
         update["source"] = f"{model.source}; held out (leave one record out): |leak| q{quantile:g} = {q:.3f} L/min"
         lo, hi = model.beta_band
-        if held_out_betas and hi < 1e15:  # the band is widened to the held-out estimates, never enabled by them
+        if held_out_betas and model.beta_identified:  # widened to the held-out estimates, never enabled by them
             q_lo, q_hi = np.quantile(held_out_betas, [1.0 - quantile, quantile])
             update["beta_band"] = (min(lo, float(q_lo / (1.0 + beta_margin))), max(hi, float(q_hi * (1.0 + beta_margin))))
             update["source"] += f", bulk modulus q = {q_lo / 1e6:.0f}-{q_hi / 1e6:.0f} MPa"
