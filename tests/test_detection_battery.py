@@ -12,6 +12,7 @@ from eha.detection.battery import (
     CaseSpec,
     battery_cases,
     commission_rig,
+    report,
     run_case,
     simulate_case,
     summarise,
@@ -79,6 +80,22 @@ def test_a_rig_refused_at_commissioning_counts_as_undecidable_not_as_absent():
     assert refused.t.size == res["packaged"].t.size > 0
     assert not refused.ready.any() and set(refused.reason) == {"not commissioned (commissioning refused)"}
     assert summarise([refused])["classes"]["four-pulse"]["decidable"] == 0.0
+
+
+def test_the_report_names_the_rigs_without_a_bulk_modulus_band():
+    t = np.arange(1, 81) * 0.5
+    z = np.zeros(t.size)
+
+    def beta_case(plant, detected):
+        return CaseResult(CaseSpec(plant, "sine", 0, "beta", 1378e6, 10.0, 40.0, 0), 0.0, t, np.ones(t.size, bool),
+                          np.full(t.size, detected), np.full(t.size, "bulk_modulus" if detected else "none"), z, z, z,
+                          np.full(t.size, ""))
+
+    results = {"commissioned": [beta_case(0, True), beta_case(1, False)], "packaged": []}
+    text = report(results, {0: (True, "fitted", True), 1: (True, "fitted", False)}, 2, 0.0)
+    assert "bulk-modulus band identified on 1 of the 2 accepted rigs" in text and "(rigs 1)" in text
+    assert "1.378e+09 Pa: 1 cases, 100.0 % detected" in text  # rig 1 left out
+    assert "| beta 1.378e+09 | 2 | 50.0 % |" in text  # the table keeps both
 
 
 def test_true_leak_schedules():

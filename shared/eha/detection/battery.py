@@ -421,6 +421,7 @@ def _rig_job(args, on_seconds=None):
     if on_seconds is None and _progress_queue is not None:
         on_seconds = _progress_queue.put
     commissioned, note = commission_rig(plant)
+    beta_on = commissioned is not None and commissioned.beta_identified
     if on_seconds:
         on_seconds(RIG_COMMISSIONING_S)
     fractal = _fractal_model() if fractal_every else None
@@ -433,7 +434,7 @@ def _rig_job(args, on_seconds=None):
             out[name].append(r)
         if on_seconds:
             on_seconds(c.duration)
-    return plant, note, commissioned is not None, out
+    return plant, (note, beta_on), commissioned is not None, out
 
 
 def _fractal_model():
@@ -445,6 +446,8 @@ def _fractal_model():
 def run_battery(plants: int = 50, hours: float = 10.0, jobs: int = 1, fractal_every: int = 5, progress=None,
                 first_plant: int = 0):
     """Run the battery; returns ``(results per detector name, commissioning notes per rig)``.
+
+    A rig's note is ``(accepted, text, bulk-modulus band identified)``.
 
     ``fractal_every``: the fractal DoF runs on every fault case and on the healthy cases of
     every n-th rig (0: never; it costs about as much as the simulation).
@@ -470,7 +473,7 @@ def run_battery(plants: int = 50, hours: float = 10.0, jobs: int = 1, fractal_ev
     notes = {}
 
     def collect(plant, note, ok, out) -> None:
-        notes[plant] = (ok, note)
+        notes[plant] = (ok, *note)
         for name, rs in out.items():
             results[name] += rs
 
@@ -505,7 +508,8 @@ def run_battery(plants: int = 50, hours: float = 10.0, jobs: int = 1, fractal_ev
 
 def report(results, notes, plants: int, hours: float, first_plant: int = 0) -> str:
     """The battery's markdown: commissioning, then the tables per detector."""
-    refused = {p: n for p, (ok, n) in notes.items() if not ok}
+    refused = {p: n for p, (ok, n, _) in notes.items() if not ok}
+    beta_off = sorted(p for p, (ok, _, beta_on) in notes.items() if ok and not beta_on)
     rigs = f"i = {first_plant}-{first_plant + plants - 1}, " if first_plant else ""
     lines = [f"Battery: {plants} truth rigs (`sample_truth(PLANT_SEED0 + i)`, {rigs}PLANT_SEED0 = {PLANT_SEED0}), "
              f"{hours:g} h healthy in total over the motion classes, every fault on {max(1, plants // 5)} rigs; "
@@ -513,8 +517,19 @@ def report(results, notes, plants: int, hours: float, first_plant: int = 0) -> s
              f"Commissioning (self-calibration, `commission`): {plants - len(refused)} of {plants} rigs accepted."]
     for p, n in sorted(refused.items()):
         lines.append(f"* rig {p} refused: {n}")
+    accepted = plants - len(refused)
+    lines.append(f"* bulk-modulus band identified on {accepted - len(beta_off)} of the {accepted} accepted rigs; on "
+                 "the others the healthy runs gave no well-excited bulk-modulus estimate, so their bulk-modulus "
+                 "decision is off" + (f" (rigs {', '.join(map(str, beta_off))})" if beta_off else ""))
     for name, title in (("commissioned", "Flow balance, self-calibrated on each rig (`commission`)"),
                         ("packaged", "Flow balance as it stands (packaged design-model calibration)")):
         if results[name]:
             lines += ["", f"**{title}.**", "", tables(summarise(results[name]))]
+    on = [r for r in results["commissioned"] if r.spec.plant not in beta_off and r.spec.fault == "beta"]
+    if on and beta_off:
+        faults = summarise(on)["faults"]
+        lines += ["", "Bulk-modulus changes on the rigs whose band was identified (self-calibrated): " + "; ".join(
+            f"{k.removeprefix('beta ')} Pa: {faults[k]['cases']} cases, "
+            f"{_fmt(100 * faults[k]['detected'] if np.isfinite(faults[k]['detected']) else np.nan)} % detected"
+            for k in faults) + "."]
     return "\n".join(lines)
