@@ -525,11 +525,11 @@ def report(results, notes, plants: int, hours: float, first_plant: int = 0) -> s
                         ("packaged", "Flow balance as it stands (packaged design-model calibration)")):
         if results[name]:
             lines += ["", f"**{title}.**", "", tables(summarise(results[name]))]
-    on = [r for r in results["commissioned"] if r.spec.plant not in beta_off and r.spec.fault == "beta"]
-    if on and beta_off:
-        faults = summarise(on)["faults"]
-        lines += ["", "Bulk-modulus changes on the rigs whose band was identified (self-calibrated): " + "; ".join(
-            f"{k.removeprefix('beta ')} Pa: {faults[k]['cases']} cases, "
-            f"{_fmt(100 * faults[k]['detected'] if np.isfinite(faults[k]['detected']) else np.nan)} % detected"
-            for k in faults) + "."]
+        on = [r for r in results[name] if r.spec.plant not in beta_off and r.spec.fault == "beta"]
+        if name == "commissioned" and on and beta_off:
+            faults = summarise(on)["faults"]
+            lines += ["", "Bulk-modulus changes on the rigs whose band was identified: " + "; ".join(
+                f"{k.removeprefix('beta ')} Pa: {faults[k]['cases']} cases, "
+                f"{_fmt(100 * faults[k]['detected'] if np.isfinite(faults[k]['detected']) else np.nan)} % detected"
+                for k in faults) + "."]
     return "\n".join(lines)
