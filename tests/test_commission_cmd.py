@@ -46,6 +46,8 @@ def test_commission_writes_the_model_the_library_fits(recordings, tmp_path):
     assert "leak threshold" in res.output and "held out" in res.output
     assert "warning" not in res.output  # 0.21 L/min, below the default --max-threshold of 0.5
     model = FlowBalanceModel.model_validate_json(out.read_text())
+    # rig 3's healthy runs identify no bulk-modulus band: the output says so, and what to record
+    assert not model.beta_identified and "larger pressure swings" in res.output
     library, _ = commission_rig(RIG)
     # the same records but the one row each recording loses to the pairing of samples with commands
     for field in ("A_a", "A_b", "tau_m", "motor_zeta", "min_dp"):

@@ -101,7 +101,9 @@ def commission(
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(model.model_dump_json(indent=2) + "\n")
     lo, hi = model.beta_band
-    band = f"{lo / 1e6:.0f}-{hi / 1e6:.0f} MPa" if model.beta_identified else "not identifiable (bulk-modulus decision off)"
+    band = (f"{lo / 1e6:.0f}-{hi / 1e6:.0f} MPa" if model.beta_identified else
+            "not identifiable (bulk-modulus decision off: no healthy window moved the closed chamber's pressure "
+            "enough; record motion with larger pressure swings, e.g. loaded starts and stops)")
     typer.echo(f"commissioned on {len(records)} runs, {seconds:.0f} s: leak threshold {model.threshold_lpm:.3f} L/min "
                f"at {model.settings.dp_ref / 1e6:g} MPa, bulk-modulus band {band} -> {output}")
     typer.echo(model.source)
