@@ -175,7 +175,7 @@ def test_the_detector_sees_exactly_what_the_io_bridge_wrote(case):
                         bridge.guard.trip("hardware")
             bridge._apply()
             bridge._publish_pending_blocks()  # as its loop does after the deadline's write
-        bridge._publish_blocks((bridge._blocks.flush(),))
+        bridge.publish_blocks((bridge._blocks.flush(),))
     finally:
         bridge.hw.deactivate()
         bridge.hw.close()

@@ -23,7 +23,7 @@ import signal
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
 from pydantic import ValidationError
@@ -286,6 +286,13 @@ class Service:
         if pub is None:
             pub = self._publishers[key] = self.session.declare_publisher(key, **publisher_options(self.keys, key))
         pub.put(encode(message))
+
+    def publish_blocks(self, blocks: Iterable[Message | None]) -> None:
+        """Put the blocks an actuator side's :class:`eha.blocks.BlockBuilder` completed on ``sensor/block``
+        (``None``, an empty ``flush``: nothing)."""
+        for block in blocks:
+            if block is not None:
+                self.publish(self.keys.sensor_block, block)
 
     def command(self, domain: str, verb: str, handler: Callable[[Request], Ack]) -> None:
         """Answer ``eha/<rig>/<domain>/cmd/<verb>`` queries with the :class:`Ack` of ``handler``."""

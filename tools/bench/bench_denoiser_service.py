@@ -71,13 +71,12 @@ def in_process(n: int, repeat: int, block: int, feed: str = "sample") -> tuple[f
     rows = samples(n)
     calls = [[encode(one_block(rows[i:i + block]))] if feed == "block" else data[i:i + block]
              for i in range(200, n, block)]
+    # warm-up: kernels and wavelet plans, the first 200 samples in the service's feed
+    warm = [encode(one_block(rows[i:i + 100])) for i in (0, 100)] if feed == "block" else data[:200]
     best_work = best_base = float("inf")
     for _ in range(repeat):
-        svc = DenoiserService(DenoiserSettings(feed="sample"), _Session())
-        svc._process(data[:200])  # warm-up: kernels and wavelet plans
-        if feed == "block":  # the same stream goes on in blocks
-            svc.cfg = svc.cfg.model_copy(update={"feed": "block"})
-            svc._key = svc.keys.sensor_block
+        svc = DenoiserService(DenoiserSettings(feed=feed), _Session())
+        svc._process(warm)
         t0 = time.thread_time()
         for call in calls:
             svc._process(call)

@@ -284,17 +284,12 @@ class IoBridgeService(Service):
         # a timerfd wait ends at its deadline, at most one period later. Closed when the loop ends.
         with Pacer(self.cfg.pacing, self.cfg.spin_tail_s, sleep=self.stop_event.wait) as pacer:
             self._loop(pacer)
-        self._publish_blocks((self._blocks.flush(),))
-
-    def _publish_blocks(self, blocks) -> None:
-        for block in blocks:
-            if block is not None:
-                self.publish(self.keys.sensor_block, block)
+        self.publish_blocks((self._blocks.flush(),))
 
     def _publish_pending_blocks(self) -> None:
         """Publish the blocks the last sample completed (once: a failed read adds none)."""
         blocks, self._pending_blocks = self._pending_blocks, ()
-        self._publish_blocks(blocks)
+        self.publish_blocks(blocks)
 
     def _loop(self, pacer: Pacer) -> None:
         self._t0 = time.perf_counter()

@@ -263,12 +263,7 @@ class SimulatorService(Service):
         # Built here, not in __init__: the timerfd is the loop thread's, closed when the loop ends.
         with Pacer(self.cfg.pacing, self.cfg.spin_tail_s) as pacer:
             self._loop(pacer)
-        self._publish_blocks((self._blocks.flush(),))
-
-    def _publish_blocks(self, blocks) -> None:
-        for block in blocks:
-            if block is not None:
-                self.publish(self.keys.sensor_block, block)
+        self.publish_blocks((self._blocks.flush(),))
 
     def _loop(self, pacer: Pacer) -> None:
         timing = self.cfg.timing
@@ -341,7 +336,7 @@ class SimulatorService(Service):
             self._step(k)
             # After the step, where the controller (composed: in this process) has answered k
             # and is idle, not while it computes.
-            self._publish_blocks(blocks)
+            self.publish_blocks(blocks)
 
     def _step(self, k: int) -> None:
         """Step the plant over sample ``k``'s period with the guard output; publish the state when due."""
