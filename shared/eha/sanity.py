@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -32,7 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 Verdict = Literal["first", "next", "gap", "duplicate", "restart"]
 
 __all__ = ["SampleLimits", "SequenceSettings", "SourceSequence", "Plausibility", "FreshStatus",
-           "bad_sample_reason", "implausible_reason", "Verdict"]
+           "bad_sample_reason", "implausible_reason", "plausible_samples", "Verdict"]
 
 
 class SampleLimits(BaseModel):
@@ -74,6 +75,30 @@ def bad_sample_reason(p_a: float, p_b: float, x: float, limits: SampleLimits) ->
             and abs(x) <= limits.x_max):
         return "out_of_range"
     return None
+
+
+def plausible_samples(samples: Iterable, limits: SampleLimits, count: Callable[[str], None]) -> list:
+    """The samples (anything with ``p_a``, ``p_b``, ``x``) that :func:`bad_sample_reason` finds fine, in order;
+    each other one is counted, ``count("bad_samples")`` and ``count("bad:<reason>")``.
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as S
+    >>> events = []
+    >>> good = plausible_samples([S(p_a=1e6, p_b=1e6, x=0.1), S(p_a=30e6, p_b=1e6, x=0.1)], SampleLimits(),
+    ...                          events.append)
+    >>> len(good), events
+    (1, ['bad_samples', 'bad:out_of_range'])
+    """
+    good = []
+    for s in samples:
+        reason = bad_sample_reason(s.p_a, s.p_b, s.x, limits)
+        if reason is None:
+            good.append(s)
+        else:
+            count("bad_samples")
+            count(f"bad:{reason}")
+    return good
 
 
 def implausible_reason(x: float, x_ref: float | None, periods: int, dt: float, limits: SampleLimits) -> str | None:

@@ -51,8 +51,8 @@ from eha.services.denoiser.pipeline import (
     ConditioningConfig,
     ConditioningPipeline,
     SampleLimits,
-    bad_sample_reason,
 )
+from eha.sanity import plausible_samples
 from eha.settings import ServiceSettings
 
 log = logging.getLogger(__name__)
@@ -133,15 +133,9 @@ class DenoiserService(Service):
         """The payload's plausible samples (``SensorSample`` s or a block's rows), in order."""
         rows = decode_rows(self.decoder, self._key, self.cfg.feed, payload)
         if not rows and self.cfg.feed == "sample" and self._non_finite(payload):
-            self._bad("non_finite")
-        good = []
-        for msg in rows:
-            reason = bad_sample_reason(msg.p_a, msg.p_b, msg.x, self.cfg.limits)
-            if reason is not None:
-                self._bad(reason)
-            else:
-                good.append(msg)
-        return good
+            self.count("bad_samples")  # as plausible_samples counts the other bad samples
+            self.count("bad:non_finite")
+        return plausible_samples(rows, self.cfg.limits, self.count)
 
     @staticmethod
     def _non_finite(payload: bytes) -> bool:
@@ -154,10 +148,6 @@ class DenoiserService(Service):
             return False
         values = [data.get(f) for f in ("p_a", "p_b", "x")]
         return any(isinstance(v, float) and not math.isfinite(v) for v in values)
-
-    def _bad(self, reason: str) -> None:
-        self.count("bad_samples")
-        self.count(f"bad:{reason}")
 
     def _note(self, message: str, *args: Any) -> None:
         now = time.monotonic()

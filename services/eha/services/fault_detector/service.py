@@ -57,7 +57,7 @@ from eha.detection.flow_balance import FlowBalanceModel, default_model
 from eha.blocks import FeedSettings, decode_rows, feed_key
 from eha.messages import DenoisedSample, Request
 from eha.service import Service, service_main
-from eha.sanity import SampleLimits, SequenceSettings, SourceSequence, bad_sample_reason
+from eha.sanity import SampleLimits, SequenceSettings, SourceSequence, plausible_samples
 from eha.services.fault_detector.flow import FlowMonitor, FlowRows
 from eha.services.fault_detector.monitor import FaultMonitor
 from eha.settings import ServiceSettings
@@ -222,15 +222,7 @@ class FaultDetectorService(Service):
             msgs = [] if msg is None else [msg]
         else:
             msgs = decode_rows(self.decoder, key, self.cfg.feed, payload)
-        good = []
-        for msg in msgs:
-            reason = bad_sample_reason(msg.p_a, msg.p_b, msg.x, self.cfg.limits)
-            if reason is not None:
-                self.count("bad_samples")
-                self.count(f"bad:{reason}")
-            else:
-                good.append(msg)
-        return good
+        return plausible_samples(msgs, self.cfg.limits, self.count)
 
     def _dormant_tick(self, samples: int) -> None:
         self._since_dormant_status += samples
