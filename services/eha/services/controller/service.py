@@ -285,6 +285,11 @@ class ControllerService(Service):
             # Engaged from the first sample after the actuator was armed; samples queued
             # before that belong to no run and leave the loop idle (tracking 0 V).
             engaged = self._t_start is not None and msg.t >= self._t_start
+            # A sample from before the run's zero handled after the arm acknowledgement (the one
+            # published at arming time, when the acknowledgement overtook it) belongs to no run; an
+            # idle status for it would fall between the run's provisional statuses and its first
+            # engaged one, and read as the run's end.
+            before_run_zero = self._t_start is not None and not engaged and not self._trip_note
             if engaged and self._ramp_pending:
                 self._ramp.start(msg.t)
                 self._ramp_pending = False
@@ -332,7 +337,7 @@ class ControllerService(Service):
             if self.hops is not None:
                 self.hops.mark("commanded", msg.seq)
             self.publish(self.keys.actuator_command, command)
-        if engaged or seq % self.cfg.status_every == 0:
+        if engaged or (seq % self.cfg.status_every == 0 and not before_run_zero):
             self.publish(self.keys.control_status, ControlStatus(
                 source=self.instance, seq=seq, t=msg.t, mode=mode, profile=self.profile_name,
                 reference=out.reference, velocity=out.velocity, error=out.error, u_h=out.u_h, u_f=out.u_f,
