@@ -104,6 +104,7 @@ class Service:
         self._events_lock = threading.Lock()
         self._declared: list[Any] = []
         self._workers: list[threading.Thread] = []
+        self._wake_keys: list[str] = []  # keys of channel workers, woken at close (start_channel_worker)
         self._publishers: dict[str, Any] = {}
         self._started = time.monotonic()
         self._claim_stamp: str | None = None  # set by start(): see refuse_double_start
@@ -276,16 +277,83 @@ class Service:
         thread.start()
         return thread
 
+    def start_channel_worker(self, key: str, channel: Any, process: Callable[[list[bytes]], None],
+                             gather_s: float = 0.0, limit: int = 4096) -> None:
+        """Subscribe ``key`` through a bounded Zenoh ``channel`` and start the worker that drains it.
+
+        The worker sleeps in the channel until a payload arrives, waits ``gather_s`` more
+        for others to join it, then calls ``process`` once with every payload that has
+        arrived (at most ``limit``), in order. It has no timed wake-ups of its own: on this
+        kind of machine each wake-up of a Python thread costs about 80 us of CPU, 2 % of a
+        core at 250 a second (docs/services.md, "Cost at 1 kHz"). Oversize payloads are
+        counted and dropped (:meth:`oversize`); an exception in ``process`` is counted
+        (``worker_error``) and logged. :meth:`close` wakes the worker with a DELETE on
+        ``key`` that no other session receives (a blocked ``recv`` cannot be interrupted
+        otherwise); a DELETE from anywhere else is dropped with its reason.
+        """
+        import zenoh
+
+        sub = self.session.declare_subscriber(key, channel)
+        self._declared.append(sub)
+        self._wake_keys.append(key)
+        delete = zenoh.SampleKind.DELETE
+
+        def take(sample: Any, payloads: list[bytes]) -> bool:
+            """File ``sample``'s payload; False once the service is stopping."""
+            if sample.kind == delete:
+                if self.stop_event.is_set():
+                    return False
+                self.decoder.reject(key, "a DELETE sample, not a message")
+            elif not self.oversize(key, sample.payload):
+                payloads.append(sample.payload.to_bytes())
+            return True
+
+        def work() -> None:
+            while not self.stop_event.is_set():
+                payloads: list[bytes] = []
+                try:
+                    first = sub.recv()
+                except Exception:  # the channel closed under the worker
+                    if not self.stop_event.is_set():
+                        self.count("worker_error")
+                        log.exception("%s: the channel of %s closed", self.instance, key)
+                    return
+                if not take(first, payloads) or (gather_s > 0 and self.stop_event.wait(gather_s)):
+                    return
+                while len(payloads) < limit and (sample := sub.try_recv()) is not None:
+                    if not take(sample, payloads):
+                        return
+                if not payloads:
+                    continue
+                try:
+                    process(payloads)
+                except Exception:
+                    self.count("worker_error")
+                    log.exception("%s: processing %s failed", self.instance, key)
+
+        self.start_worker(work, f"channel:{key}")
+
     def publish(self, key: str, message: Message) -> None:
         """Put ``message`` on ``key``: to this process's subscribers as the object (first), then to Zenoh."""
         if self._closed:
             return
         if self.local_bus is not None:
             self.local_bus.deliver(key, message)
+        self.put_payloads(key, (encode(message),))
+
+    def publishes_locally(self, key: str) -> bool:
+        """True if a service composed in this process subscribes ``key`` (it takes message objects)."""
+        return self.local_bus is not None and self.local_bus.routed(key)
+
+    def put_payloads(self, key: str, payloads: Iterable[bytes]) -> None:
+        """Put encoded messages on ``key`` (Zenoh only: see :meth:`publishes_locally`)."""
+        if self._closed:
+            return
         pub = self._publishers.get(key)
         if pub is None:
             pub = self._publishers[key] = self.session.declare_publisher(key, **publisher_options(self.keys, key))
-        pub.put(encode(message))
+        for payload in payloads:
+            pub.put(payload)
 
     def publish_blocks(self, blocks: Iterable[Message | None]) -> None:
         """Put the blocks an actuator side's :class:`eha.blocks.BlockBuilder` completed on ``sensor/block``
@@ -420,6 +488,14 @@ class Service:
 
     def close(self) -> None:
         self.stop_event.set()
+        if self._wake_keys:
+            import zenoh
+
+            for key in self._wake_keys:
+                try:
+                    self.session.delete(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+                except Exception:  # the session is gone: so is the worker's channel
+                    log.debug("wake-up of the %s worker failed", key, exc_info=True)
         for worker in self._workers:
             worker.join(timeout=2.0)
         try:

@@ -9,8 +9,9 @@ after it arrived (alignment: :mod:`eha.services.denoiser.pipeline`).
 
 Zenoh files the messages in a bounded ring (``queue_size``; when it is full the
 oldest waiting one is dropped, which the stream then shows as a sequence
-gap); a worker thread wakes every ``batch_wait_s``, decodes, checks and
-processes whatever has arrived, as one block.
+gap); a worker thread sleeps until a message arrives, waits ``batch_wait_s``
+for more (by default: not for blocks, 4 ms for samples), then decodes, checks
+and processes whatever has arrived, as one block.
 
 * A payload that is not a valid ``SensorBlock`` (``SensorSample``) is dropped by
   the decoder (``dropped:<key>``, reason logged); a bad sample, non-finite
@@ -44,6 +45,7 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from eha.blocks import FeedSettings, decode_rows, feed_key
+from eha.codec import encode_rows
 from eha.messages import DenoisedSample, Request, SensorSample
 from eha.service import Service, service_main
 from eha.services.denoiser.pipeline import (
@@ -63,11 +65,21 @@ class DenoiserSettings(ServiceSettings, FeedSettings):
     limits: SampleLimits = Field(default_factory=SampleLimits)
     queue_size: int = Field(default=8192, ge=16, description="messages (blocks, or samples) Zenoh buffers "
                             "for the worker")
-    # 4 ms, not 20 ms: the longer wait costs less CPU, but its bursts of work beside the loop made
-    # the real-time loop late more often (docs/services.md, "Cost at 1 kHz").
-    batch_wait_s: float = Field(default=0.004, gt=0, le=0.1,
-                                description="the worker wakes this often and processes what has arrived [s]")
+    batch_wait_s: float | None = Field(
+        default=None, ge=0, le=0.1, description="after a message arrives, the worker waits this long for more "
+        "before processing what has arrived [s]; default by feed: 0 for blocks (each as it arrives), 0.004 for "
+        "samples")
     log_interval_s: float = Field(default=5.0, gt=0, description="least time between two gap log lines")
+
+
+    @property
+    def gather_s(self) -> float:
+        # Samples: one wake-up per sample would cost more than the work; 4 ms, not 20: the longer
+        # wait costs less CPU, but its bursts of work beside the loop made the real-time loop late
+        # more often (docs/services.md, "Cost at 1 kHz"). Blocks already hold block_rows samples.
+        if self.batch_wait_s is not None:
+            return self.batch_wait_s
+        return 0.0 if self.feed == "block" else 0.004
 
 
 def _validation_reason(exc: ValidationError) -> str:
@@ -98,36 +110,17 @@ class DenoiserService(Service):
         warm.push(k, k * 1e-3, np.ones(k.size), np.ones(k.size), np.zeros(k.size))
         import zenoh
 
-        # A ring inside Zenoh, drained by the worker: no Python callback (and no thread wake-up) per
-        # sample, and a worker that falls behind loses the oldest samples rather than holding up
-        # Zenoh's receive path (and, through the hub, the loop that publishes them).
-        self._sub = self.session.declare_subscriber(self._key, zenoh.handlers.RingChannel(self.cfg.queue_size))
-        self._declared.append(self._sub)
-        self.start_worker(self._work, "worker")
+        # A ring inside Zenoh, drained by the worker: no Python callback per message, and a worker
+        # that falls behind loses the oldest messages rather than holding up Zenoh's receive path
+        # (and, through the hub, the loop that publishes them).
+        self.start_channel_worker(self._key, zenoh.handlers.RingChannel(self.cfg.queue_size), self._locked_process,
+                                  gather_s=self.cfg.gather_s)
         self.command("denoiser", "config", self._cmd_config)
         self.subscribe(self.keys.command("denoiser", "config"), Request, self._put_config)
 
-    # -- the worker -------------------------------------------------------------------
-    def _work(self) -> None:
-        # Wakes every batch_wait_s and takes what has arrived as one block: per-sample overhead
-        # dominates one-sample blocks (docs/services.md, "Cost at 1 kHz").
-        key = self._key
-        while not self.stop_event.wait(self.cfg.batch_wait_s):
-            payloads = []
-            while len(payloads) < 4096:
-                sample = self._sub.try_recv()
-                if sample is None:
-                    break
-                if not self.oversize(key, sample.payload):
-                    payloads.append(sample.payload.to_bytes())
-            if not payloads:
-                continue
-            try:
-                with self._lock:
-                    self._process(payloads)
-            except Exception:
-                self.count("worker_error")
-                log.exception("%s: processing failed", self.instance)
+    def _locked_process(self, payloads: list[bytes]) -> None:
+        with self._lock:
+            self._process(payloads)
 
     def _decode(self, payload: bytes) -> list:
         """The payload's plausible samples (``SensorSample`` s or a block's rows), in order."""
@@ -210,17 +203,20 @@ class DenoiserService(Service):
 
     def _publish(self, out: ConditionedBlock, source: str, delay: int) -> None:
         key = self.keys.sensor_denoised
-        cols = [c.tolist() for c in out]
-        for seq, t, p_a, p_b, x, v, a, j in zip(*cols):
-            try:
-                msg = DenoisedSample(source=source, seq=seq, t=t, p_a=p_a, p_b=p_b, x=x, velocity=v,
-                                     acceleration=a, jerk=j, delay=delay)
-            except ValidationError:
-                # Finite inputs give finite outputs; this guards the contract, not a known case.
-                self.count("unpublishable")
-                continue
-            self.publish(key, msg)
-        self.count("published", len(cols[0]))
+        # Finite inputs give finite outputs; this guards the contract, not a known case.
+        finite = np.isfinite(np.column_stack(out[1:])).all(axis=1)
+        if not finite.all():
+            self.count("unpublishable", int((~finite).sum()))
+            out = ConditionedBlock(*(c[finite] for c in out))
+        cols = dict(zip(("seq", "t", "p_a", "p_b", "x", "velocity", "acceleration", "jerk"), (c.tolist() for c in out)))
+        if self.publishes_locally(key):
+            # A composed subscriber takes the message objects.
+            for row in zip(*cols.values()):
+                self.publish(key, DenoisedSample(source=source, delay=delay, **dict(zip(cols, row))))
+        else:
+            # Built here from checked values: encoded directly, 1000 models a second not built.
+            self.put_payloads(key, encode_rows(DenoisedSample, {"source": source, "delay": delay}, cols))
+        self.count("published", len(cols["seq"]))
 
     # -- runtime configuration ------------------------------------------------------------
     def _apply(self, args: dict[str, Any]) -> tuple[bool, str, ConditioningConfig]:
