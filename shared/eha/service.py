@@ -104,7 +104,6 @@ class Service:
         self._events_lock = threading.Lock()
         self._declared: list[Any] = []
         self._workers: list[threading.Thread] = []
-        self._wake_keys: list[str] = []  # keys of channel workers, woken at close (start_channel_worker)
         self._publishers: dict[str, Any] = {}
         self._started = time.monotonic()
         self._claim_stamp: str | None = None  # set by start(): see refuse_double_start
@@ -278,51 +277,26 @@ class Service:
         return thread
 
     def start_channel_worker(self, key: str, channel: Any, process: Callable[[list[bytes]], None],
-                             gather_s: float = 0.0, limit: int = 4096) -> None:
+                             period_s: float, limit: int = 4096) -> None:
         """Subscribe ``key`` through a bounded Zenoh ``channel`` and start the worker that drains it.
 
-        The worker sleeps in the channel until a payload arrives, waits ``gather_s`` more
-        for others to join it, then calls ``process`` once with every payload that has
-        arrived (at most ``limit``), in order. It has no timed wake-ups of its own: on this
-        kind of machine each wake-up of a Python thread costs about 80 us of CPU, 2 % of a
-        core at 250 a second (docs/services.md, "Cost at 1 kHz"). Oversize payloads are
-        counted and dropped (:meth:`oversize`); an exception in ``process`` is counted
-        (``worker_error``) and logged. :meth:`close` wakes the worker with a DELETE on
-        ``key`` that no other session receives (a blocked ``recv`` cannot be interrupted
-        otherwise); a DELETE from anywhere else is dropped with its reason.
+        Every ``period_s`` the worker takes what has arrived (at most ``limit`` payloads) and
+        calls ``process`` once with it, in order of arrival: no Python callback and no
+        thread wake-up per message. Oversize payloads are counted and dropped
+        (:meth:`oversize`); an exception in ``process`` is counted (``worker_error``) and
+        logged. The wake-ups are timed, not driven by arrivals: a worker woken by each
+        ``sensor/block`` ran its work right after the simulator's step every time, and the
+        realtime loop beside it was late twice as often (docs/services.md, "Cost at 1 kHz").
         """
-        import zenoh
-
         sub = self.session.declare_subscriber(key, channel)
         self._declared.append(sub)
-        self._wake_keys.append(key)
-        delete = zenoh.SampleKind.DELETE
-
-        def take(sample: Any, payloads: list[bytes]) -> bool:
-            """File ``sample``'s payload; False once the service is stopping."""
-            if sample.kind == delete:
-                if self.stop_event.is_set():
-                    return False
-                self.decoder.reject(key, "a DELETE sample, not a message")
-            elif not self.oversize(key, sample.payload):
-                payloads.append(sample.payload.to_bytes())
-            return True
 
         def work() -> None:
-            while not self.stop_event.is_set():
-                payloads: list[bytes] = []
-                try:
-                    first = sub.recv()
-                except Exception:  # the channel closed under the worker
-                    if not self.stop_event.is_set():
-                        self.count("worker_error")
-                        log.exception("%s: the channel of %s closed", self.instance, key)
-                    return
-                if not take(first, payloads) or (gather_s > 0 and self.stop_event.wait(gather_s)):
-                    return
+            while not self.stop_event.wait(period_s):
+                payloads = []
                 while len(payloads) < limit and (sample := sub.try_recv()) is not None:
-                    if not take(sample, payloads):
-                        return
+                    if not self.oversize(key, sample.payload):
+                        payloads.append(sample.payload.to_bytes())
                 if not payloads:
                     continue
                 try:
@@ -488,14 +462,6 @@ class Service:
 
     def close(self) -> None:
         self.stop_event.set()
-        if self._wake_keys:
-            import zenoh
-
-            for key in self._wake_keys:
-                try:
-                    self.session.delete(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
-                except Exception:  # the session is gone: so is the worker's channel
-                    log.debug("wake-up of the %s worker failed", key, exc_info=True)
         for worker in self._workers:
             worker.join(timeout=2.0)
         try:

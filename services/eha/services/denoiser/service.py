@@ -9,9 +9,8 @@ after it arrived (alignment: :mod:`eha.services.denoiser.pipeline`).
 
 Zenoh files the messages in a bounded ring (``queue_size``; when it is full the
 oldest waiting one is dropped, which the stream then shows as a sequence
-gap); a worker thread sleeps until a message arrives, waits ``batch_wait_s``
-for more (by default: not for blocks, 4 ms for samples), then decodes, checks
-and processes whatever has arrived, as one block.
+gap); a worker thread wakes every ``batch_wait_s``, decodes, checks and
+processes whatever has arrived, as one block.
 
 * A payload that is not a valid ``SensorBlock`` (``SensorSample``) is dropped by
   the decoder (``dropped:<key>``, reason logged); a bad sample, non-finite
@@ -65,21 +64,11 @@ class DenoiserSettings(ServiceSettings, FeedSettings):
     limits: SampleLimits = Field(default_factory=SampleLimits)
     queue_size: int = Field(default=8192, ge=16, description="messages (blocks, or samples) Zenoh buffers "
                             "for the worker")
-    batch_wait_s: float | None = Field(
-        default=None, ge=0, le=0.1, description="after a message arrives, the worker waits this long for more "
-        "before processing what has arrived [s]; default by feed: 0 for blocks (each as it arrives), 0.004 for "
-        "samples")
+    # 4 ms, not 20 ms: the longer wait costs less CPU, but its bursts of work beside the loop made
+    # the real-time loop late more often (docs/services.md, "Cost at 1 kHz").
+    batch_wait_s: float = Field(default=0.004, gt=0, le=0.1,
+                                description="the worker wakes this often and processes what has arrived [s]")
     log_interval_s: float = Field(default=5.0, gt=0, description="least time between two gap log lines")
-
-
-    @property
-    def gather_s(self) -> float:
-        # Samples: one wake-up per sample would cost more than the work; 4 ms, not 20: the longer
-        # wait costs less CPU, but its bursts of work beside the loop made the real-time loop late
-        # more often (docs/services.md, "Cost at 1 kHz"). Blocks already hold block_rows samples.
-        if self.batch_wait_s is not None:
-            return self.batch_wait_s
-        return 0.0 if self.feed == "block" else 0.004
 
 
 def _validation_reason(exc: ValidationError) -> str:
@@ -114,7 +103,7 @@ class DenoiserService(Service):
         # that falls behind loses the oldest messages rather than holding up Zenoh's receive path
         # (and, through the hub, the loop that publishes them).
         self.start_channel_worker(self._key, zenoh.handlers.RingChannel(self.cfg.queue_size), self._locked_process,
-                                  gather_s=self.cfg.gather_s)
+                                  self.cfg.batch_wait_s)
         self.command("denoiser", "config", self._cmd_config)
         self.subscribe(self.keys.command("denoiser", "config"), Request, self._put_config)
 

@@ -25,8 +25,8 @@ Two methods, selected by the setting ``method``:
     channel 4.4 % (``docs/fault_detection.md``); a block per 10 samples cuts
     the wake-ups and decodes tenfold (``docs/architecture.md``).
 
-A worker thread sleeps until a message arrives, waits ``batch_s`` for more,
-takes what has arrived and processes it in blocks.  Nothing is skipped silently: a sample lost anywhere upstream
+A worker thread wakes every ``batch_s``, takes what has arrived and processes
+it in blocks.  Nothing is skipped silently: a sample lost anywhere upstream
 (transport congestion, a full queue) is a hole in ``seq``, counted in
 ``sequence_gaps``.  Malformed payloads are dropped by the decoder
 (``dropped:<key>``); non-finite or implausible samples (``bad_samples``,
@@ -96,9 +96,8 @@ class FaultDetectorSettings(ServiceSettings, FeedSettings):
                                        description="flow balance: when a seq jump is a restart of the source")
     queue_size: int = Field(default=16384, ge=16, description="capacity of the channel (messages)")
     dormant_status_every: int = Field(default=1000, ge=1, description="samples between dormant statuses")
-    batch_s: float = Field(default=0.02, ge=0, le=1.0, description="after a message arrives, the worker waits "
-                           "this long for more and processes them as one block [s] (the DoF changes every 16 "
-                           "samples)")
+    batch_s: float = Field(default=0.02, gt=0, le=1.0, description="worker wake-up period [s]: "
+                           "samples are processed in blocks (the DoF changes every 16 samples)")
     max_bridge: int = Field(default=8, ge=0, description="fractal: longest hole in seq [samples] filled by "
                             "interpolation instead of restarting the windows (0: restart at every hole)")
     denoised_dt: float = Field(default=1e-3, gt=0, description="fractal: sample period of sensor/denoised [s] "
@@ -142,7 +141,7 @@ class FaultDetectorService(Service):
         import zenoh
 
         self.start_channel_worker(self._raw_key, zenoh.handlers.FifoChannel(self.cfg.queue_size),
-                                  self._locked(self._process_flow), gather_s=self.cfg.batch_s, limit=8192)
+                                  self._locked(self._process_flow), self.cfg.batch_s, limit=8192)
 
     def _locked(self, process):
         def run(payloads: list[bytes]) -> None:
@@ -230,7 +229,7 @@ class FaultDetectorService(Service):
         import zenoh
 
         self.start_channel_worker(self._key, zenoh.handlers.FifoChannel(self.cfg.queue_size),
-                                  self._locked(self._process), gather_s=self.cfg.batch_s)
+                                  self._locked(self._process), self.cfg.batch_s)
 
     def _process(self, payloads: list[bytes]) -> None:
         msgs = [m for p in payloads for m in self._checked(self._key, p)]
