@@ -9,12 +9,11 @@ the transport's callback thread.
 
 from __future__ import annotations
 
-import functools
 import logging
 import threading
 import time
 from collections import Counter
-from typing import Any, TypeVar
+from typing import TypeVar
 
 import msgpack
 from pydantic import ValidationError
@@ -29,54 +28,6 @@ log = logging.getLogger(__name__)
 def encode(message: Message) -> bytes:
     """Serialise ``message`` as a msgpack map (field names as in the model, ``schema`` included)."""
     return msgpack.packb(message.model_dump(by_alias=True, mode="python"), use_bin_type=True)
-
-
-def encode_rows(model: type[Message], common: dict[str, Any], columns: dict[str, list]) -> list[bytes]:
-    """The payloads of ``model`` messages, row ``i`` made of ``common`` and ``columns[...][i]``,
-    byte for byte what :func:`encode` gives for ``model(**common, **row)``, without building the models.
-
-    For a publisher of many messages per call whose values it built itself and already
-    checked (the denoiser's rows: finite by construction and checked in bulk); fields left
-    out take their defaults. Only flat models: every field a number, string, bool or None.
-
-    Examples
-    --------
-    >>> from eha.messages import JoystickSample
-    >>> (p,) = encode_rows(JoystickSample, {"source": "js"}, {"seq": [3], "t": [0.5], "value": [0.25]})
-    >>> p == encode(JoystickSample(source="js", seq=3, t=0.5, value=0.25))
-    True
-    """
-    keys, defaults, required = _row_plan(model)
-    unknown = (set(common) | set(columns)) - set(keys)
-    if unknown:
-        raise ValueError(f"{model.__name__} has no fields {sorted(unknown)}")
-    missing = required - set(common) - set(columns)
-    if missing:
-        raise ValueError(f"{model.__name__} needs the fields {sorted(missing)}")
-    fixed = {**defaults, **common}
-    # Each row: the fields in model order, the columns' values in their places.
-    template = [None if name in columns else fixed[name] for name in keys]
-    slots = [i for i, name in enumerate(keys) if name in columns]
-    cols = [columns[name] for name in keys if name in columns]
-    aliases = list(keys.values())
-    pack = msgpack.Packer(use_bin_type=True).pack
-    out = []
-    for values in zip(*cols):
-        row = template.copy()
-        for i, v in zip(slots, values):
-            row[i] = v
-        out.append(pack(dict(zip(aliases, row))))
-    return out
-
-
-@functools.cache
-def _row_plan(model: type[Message]) -> tuple[dict[str, str], dict[str, Any], frozenset[str]]:
-    """``model``'s fields in order (name -> wire name), the defaults (``schema`` filled in), the required names."""
-    fields = model.model_fields
-    defaults = {name: f.get_default(call_default_factory=True) for name, f in fields.items() if not f.is_required()}
-    defaults["schema_"] = model.SCHEMA
-    return ({name: f.alias or name for name, f in fields.items()}, defaults,
-            frozenset(name for name, f in fields.items() if f.is_required()))
 
 
 def decode_strict(model: type[M], payload: bytes) -> M:

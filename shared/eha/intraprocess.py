@@ -59,10 +59,6 @@ class LocalBus:
                 routes.pop(key, None)
             self._routes = routes
 
-    def routed(self, key: str) -> bool:
-        """True if a subscription is attached to ``key``."""
-        return key in self._routes
-
     def deliver(self, key: str, message: Any) -> int:
         """Hand ``message`` to every subscription attached to ``key``; returns how many."""
         routes = self._routes.get(key, ())

@@ -313,21 +313,10 @@ class Service:
             return
         if self.local_bus is not None:
             self.local_bus.deliver(key, message)
-        self.put_payloads(key, (encode(message),))
-
-    def publishes_locally(self, key: str) -> bool:
-        """True if a service composed in this process subscribes ``key`` (it takes message objects)."""
-        return self.local_bus is not None and self.local_bus.routed(key)
-
-    def put_payloads(self, key: str, payloads: Iterable[bytes]) -> None:
-        """Put encoded messages on ``key`` (Zenoh only: see :meth:`publishes_locally`)."""
-        if self._closed:
-            return
         pub = self._publishers.get(key)
         if pub is None:
             pub = self._publishers[key] = self.session.declare_publisher(key, **publisher_options(self.keys, key))
-        for payload in payloads:
-            pub.put(payload)
+        pub.put(encode(message))
 
     def publish_blocks(self, blocks: Iterable[Message | None]) -> None:
         """Put the blocks an actuator side's :class:`eha.blocks.BlockBuilder` completed on ``sensor/block``

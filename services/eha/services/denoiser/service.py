@@ -44,7 +44,6 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from eha.blocks import FeedSettings, decode_rows, feed_key
-from eha.codec import encode_rows
 from eha.messages import DenoisedSample, Request, SensorSample
 from eha.service import Service, service_main
 from eha.services.denoiser.pipeline import (
@@ -99,9 +98,9 @@ class DenoiserService(Service):
         warm.push(k, k * 1e-3, np.ones(k.size), np.ones(k.size), np.zeros(k.size))
         import zenoh
 
-        # A ring inside Zenoh, drained by the worker: no Python callback per message, and a worker
-        # that falls behind loses the oldest messages rather than holding up Zenoh's receive path
-        # (and, through the hub, the loop that publishes them).
+        # A ring inside Zenoh, drained by the worker: no Python callback (and no thread wake-up) per
+        # sample, and a worker that falls behind loses the oldest samples rather than holding up
+        # Zenoh's receive path (and, through the hub, the loop that publishes them).
         self.start_channel_worker(self._key, zenoh.handlers.RingChannel(self.cfg.queue_size), self._locked_process,
                                   self.cfg.batch_wait_s)
         self.command("denoiser", "config", self._cmd_config)
@@ -192,20 +191,17 @@ class DenoiserService(Service):
 
     def _publish(self, out: ConditionedBlock, source: str, delay: int) -> None:
         key = self.keys.sensor_denoised
-        # Finite inputs give finite outputs; this guards the contract, not a known case.
-        finite = np.isfinite(np.column_stack(out[1:])).all(axis=1)
-        if not finite.all():
-            self.count("unpublishable", int((~finite).sum()))
-            out = ConditionedBlock(*(c[finite] for c in out))
-        cols = dict(zip(("seq", "t", "p_a", "p_b", "x", "velocity", "acceleration", "jerk"), (c.tolist() for c in out)))
-        if self.publishes_locally(key):
-            # A composed subscriber takes the message objects.
-            for row in zip(*cols.values()):
-                self.publish(key, DenoisedSample(source=source, delay=delay, **dict(zip(cols, row))))
-        else:
-            # Built here from checked values: encoded directly, 1000 models a second not built.
-            self.put_payloads(key, encode_rows(DenoisedSample, {"source": source, "delay": delay}, cols))
-        self.count("published", len(cols["seq"]))
+        cols = [c.tolist() for c in out]
+        for seq, t, p_a, p_b, x, v, a, j in zip(*cols):
+            try:
+                msg = DenoisedSample(source=source, seq=seq, t=t, p_a=p_a, p_b=p_b, x=x, velocity=v,
+                                     acceleration=a, jerk=j, delay=delay)
+            except ValidationError:
+                # Finite inputs give finite outputs; this guards the contract, not a known case.
+                self.count("unpublishable")
+                continue
+            self.publish(key, msg)
+        self.count("published", len(cols[0]))
 
     # -- runtime configuration ------------------------------------------------------------
     def _apply(self, args: dict[str, Any]) -> tuple[bool, str, ConditioningConfig]:
