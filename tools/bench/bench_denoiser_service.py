@@ -6,6 +6,10 @@
    1 kHz), against the baseline measured in the same run: decode one
    ``SensorSample`` and encode one ``DenoisedSample`` with pydantic (the
    per-message codec cost).  Best of ``--repeat``.
+   Then the same block calls with ``--idle-ms`` of sleep before each, as the
+   worker sleeps between its wake-ups: what that costs the work (caches, the
+   CPU's idle state) is much of the gap between the in-process and the
+   real-process figures.
 2. Real processes: the denoiser and bare subscribers of ``sensor/raw`` and
    ``sensor/block`` (``tools/bench/bench_fault_detector.py``'s baseline: a FIFO
    channel drained every ``--bare-period``, msgpack-unpacked), all at once, fed
@@ -53,10 +57,12 @@ def one_block(rows: list[SensorSample]):
     return block
 
 
-def in_process(n: int, repeat: int, block: int, feed: str = "sample") -> tuple[float, float]:
+def in_process(n: int, repeat: int, block: int, feed: str = "sample", idle_s: float = 0.0) -> tuple[float, float]:
     """(service work, codec baseline) in microseconds per sample, ``block`` samples per call.
 
-    ``feed = "block"``: the call's samples arrive as one ``sensor/block`` payload.
+    ``feed = "block"``: the call's samples arrive as one ``sensor/block`` payload. ``idle_s``:
+    the thread sleeps that long before each call, as the service's worker does between its
+    wake-ups (the sleep is not counted; what the caches and the CPU lose meanwhile is).
     """
     from eha.services.denoiser.service import DenoiserService, DenoiserSettings
 
@@ -77,10 +83,14 @@ def in_process(n: int, repeat: int, block: int, feed: str = "sample") -> tuple[f
     for _ in range(repeat):
         svc = DenoiserService(DenoiserSettings(feed=feed), _Session())
         svc._process(warm)
-        t0 = time.thread_time()
+        work = 0.0
         for call in calls:
+            if idle_s:
+                time.sleep(idle_s)
+            t0 = time.thread_time()
             svc._process(call)
-        best_work = min(best_work, (time.thread_time() - t0) / (n - 200))
+            work += time.thread_time() - t0
+        best_work = min(best_work, work / (n - 200))
         out = DenoisedSample(source="sim", seq=1, t=0.0, p_a=1.0, p_b=1.0, x=0.1, velocity=0.0,
                              acceleration=0.0, jerk=0.0, delay=96)
         t0 = time.thread_time()
@@ -98,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--samples", type=int, default=5000)
     parser.add_argument("--skip-zenoh", action="store_true")
+    parser.add_argument("--idle-ms", type=float, default=10.0, help="idle time before each call of the "
+                        "idle in-process measurement [ms] (a block arrives every 10 ms)")
     parser.add_argument("--warmup", type=float, default=3.0, help="stream published before measuring [s]")
     parser.add_argument("--set", action="append", default=[], help="denoiser setting key=value")
     parser.add_argument("--bare-period", type=float, default=0.01, help="drain period of the bare subscriber [s]")
@@ -107,6 +119,12 @@ def main(argv: list[str] | None = None) -> int:
         what = "one 10-row block" if feed == "block" else f"{block} samples"
         print(f"in process, {what} per call: {work:.1f} us/sample (pydantic codec baseline {base:.1f} us, "
               f"ratio {work / base:.2f}); at 1 kHz {work / 10:.1f} % of a core")
+    idle = args.idle_ms * 1e-3
+    work, _ = in_process(args.samples, args.repeat, 10, "block", idle)
+    hot, _ = in_process(args.samples, args.repeat, 10, "block")
+    print(f"in process, one 10-row block per call after {args.idle_ms:g} ms idle (as between the worker's "
+          f"wake-ups): {work:.1f} us/sample, {work / hot:.2f}x the same calls back to back ({hot:.1f} us); "
+          f"at 1 kHz {work / 10:.1f} % of a core")
     if not args.skip_zenoh:
         from bench_fault_detector import measure, report, schedule
 
