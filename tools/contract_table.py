@@ -27,7 +27,8 @@ PUBLISHERS = {
     "sensor_denoised": ("denoiser", "loop rate, `delay` samples late"),
     "actuator_command": ("controller", "one per sensor sample while engaged"),
     "actuator_state": ("io-bridge or simulator", "loop rate / `state_every` (100 Hz default)"),
-    "control_status": ("controller", "loop rate while engaged, else every `status_every` samples"),
+    "control_status": ("controller", "loop rate while engaged (every status of a run is of its mode), else every "
+                       "`status_every` samples"),
     "joystick": ("joystick (HSC) or a virtual joystick", "operator input rate"),
     "fault_dof": ("fault-detector", "flow balance (default): every 0.5 s block; fractal: every fractal point (512 samples) and d4 update (16)"),
     "sim_truth": ("simulator", "loop rate / `truth_every`"),
