@@ -12,6 +12,22 @@ settings.register_profile(
 settings.load_profile("ci")
 
 
+@pytest.fixture
+def isolated_session():
+    """A Zenoh peer session that listens nowhere and scouts nothing: it hears only itself."""
+    import json
+
+    import zenoh
+
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("peer"))
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(config)
+    yield session
+    session.close()
+
+
 #: Integration modules whose loops run in lock-step (simulated time): load from elsewhere slows
 #: them but does not change what they judge. They form a second group, so that they run on the
 #: worker that has finished the in-process tests while the other runs the real-time ones; as

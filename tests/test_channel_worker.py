@@ -1,20 +1,11 @@
 """Service.start_channel_worker: batches what arrived, in order, bounded; counts errors; ends at close."""
 
-import json
 import time
 
 import zenoh
 
 from eha.service import Service
 from eha.settings import ServiceSettings
-
-
-def _session():
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps("peer"))
-    config.insert_json5("listen/endpoints", "[]")
-    config.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(config)
 
 
 class _Collector(Service):
@@ -42,33 +33,30 @@ def _wait_for(predicate, timeout=5.0):
         time.sleep(0.01)
 
 
-def test_what_arrived_between_wake_ups_is_processed_together_in_order_and_at_most_limit_at_once():
-    session = _session()
-    svc = _Collector(ServiceSettings(), session, period_s=0.3)
+def test_what_arrived_between_wake_ups_is_processed_together_in_order_and_at_most_limit_at_once(isolated_session):
+    svc = _Collector(ServiceSettings(), isolated_session, period_s=0.3)
     try:
         svc.setup()
         for k in range(5):
-            session.put(svc.keys.sensor_block, bytes([k]))
+            isolated_session.put(svc.keys.sensor_block, bytes([k]))
         _wait_for(lambda: sum(map(len, svc.calls)) == 5)
         assert [p for call in svc.calls for p in call] == [bytes([k]) for k in range(5)]
         assert [len(call) for call in svc.calls] == [3, 2]  # one wake-up's arrivals, capped at limit
     finally:
         svc.close()
-        session.close()
 
 
-def test_an_error_in_processing_is_counted_the_worker_goes_on_and_close_ends_it():
-    session = _session()
-    svc = _Collector(ServiceSettings(), session, period_s=0.01, fail_on=b"bad")
+def test_an_error_in_processing_is_counted_the_worker_goes_on_and_close_ends_it(isolated_session):
+    svc = _Collector(ServiceSettings(), isolated_session, period_s=0.01, fail_on=b"bad")
     try:
         svc.setup()
-        session.put(svc.keys.sensor_block, b"bad")
+        isolated_session.put(svc.keys.sensor_block, b"bad")
         _wait_for(lambda: svc.events.get("worker_error") == 1)
-        session.put(svc.keys.sensor_block, b"good")
+        isolated_session.put(svc.keys.sensor_block, b"good")
         _wait_for(lambda: [b"good"] in svc.calls)
         worker = svc._workers[0]
         t0 = time.monotonic()
         svc.close()
         assert not worker.is_alive() and time.monotonic() - t0 < 1.0
     finally:
-        session.close()
+        svc.stop_event.set()  # the worker ends even if an assertion above failed

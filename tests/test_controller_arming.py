@@ -5,18 +5,9 @@ from types import SimpleNamespace
 from eha.codec import decode_strict
 from eha.messages import Ack, ControlStatus, SensorSample
 from eha.services.controller.service import ControllerService, ControllerSettings
+from fakes import RecordingSession
 
 DT = 1e-3
-
-
-class _Publishers:
-    """A session stand-in that keeps what is put on each key."""
-
-    def __init__(self) -> None:
-        self.puts: list[tuple[str, bytes]] = []
-
-    def declare_publisher(self, key, **options):
-        return SimpleNamespace(put=lambda payload: self.puts.append((key, payload)))
 
 
 def _sample(k: int) -> SensorSample:
@@ -24,14 +15,14 @@ def _sample(k: int) -> SensorSample:
 
 
 def _statuses(ctl, session) -> list[ControlStatus]:
-    return [decode_strict(ControlStatus, payload) for key, payload in session.puts if key == ctl.keys.control_status]
+    return [decode_strict(ControlStatus, payload) for payload in session.payloads(ctl.keys.control_status)]
 
 
 def _run_with_ack_overtaking_the_arming_sample(arm_k: int):
     """Engage a run while samples 0 .. arm_k - 1 arrive before the arm acknowledgement, whose
     actuator state says it was armed at sample ``arm_k``; that sample is handled only after the
     acknowledgement, then the run goes on."""
-    session = _Publishers()
+    session = RecordingSession()
     ctl = ControllerService(ControllerSettings(), session=session)
     ctl._actuator_request = lambda verb, args=None, epoch=None: verb
 
@@ -57,7 +48,7 @@ def test_the_arming_sample_handled_after_the_acknowledgement_reports_no_idle_sta
 
 
 def test_outside_a_run_every_sample_has_its_idle_status():
-    session = _Publishers()
+    session = RecordingSession()
     ctl = ControllerService(ControllerSettings(), session=session)
     for k in range(10):
         ctl._on_sample(_sample(k))

@@ -1,9 +1,6 @@
 """`eha up` reports what went wrong during a run: a stopped recording (without blocking its loop), a guard trip."""
 
-import json
 import time
-
-import zenoh
 
 from eha.cli.up import RecorderWatch, aborted_recordings
 from eha.codec import encode
@@ -18,15 +15,7 @@ def test_only_new_aborts_count():
                               {"recording_aborted:EIO": 1, "recording_aborted:ENOSPC": 1}) == ["ENOSPC"]
 
 
-def _session():
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps("peer"))
-    config.insert_json5("listen/endpoints", "[]")
-    config.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(config)
-
-
-def test_the_watch_reports_an_abort_once_and_never_blocks():
+def test_the_watch_reports_an_abort_once_and_never_blocks(isolated_session):
     keys = Keys("watch")
     counters = {"recordings": 1}
 
@@ -34,28 +23,25 @@ def test_the_watch_reports_an_abort_once_and_never_blocks():
         query.reply(keys.status("recorder"), encode(ServiceStatus(
             service="recorder", instance="recorder", package_version="0", uptime_s=1.0, counters=dict(counters))))
 
-    session = _session()
-    try:
-        queryable = session.declare_queryable(keys.status("recorder"), on_query)
-        watch = RecorderWatch(session, keys, period_s=0.05, timeout_s=1.0)
+    session = isolated_session
+    queryable = session.declare_queryable(keys.status("recorder"), on_query)
+    watch = RecorderWatch(session, keys, period_s=0.05, timeout_s=1.0)
 
-        def polled(seconds: float) -> list[str]:
-            seen, end = [], time.monotonic() + seconds
-            while time.monotonic() < end:
-                t0 = time.monotonic()
-                seen += watch.poll(t0)
-                assert time.monotonic() - t0 < 0.05  # never waits for the reply
-                time.sleep(0.01)
-            return seen
+    def polled(seconds: float) -> list[str]:
+        seen, end = [], time.monotonic() + seconds
+        while time.monotonic() < end:
+            t0 = time.monotonic()
+            seen += watch.poll(t0)
+            assert time.monotonic() - t0 < 0.05  # never waits for the reply
+            time.sleep(0.01)
+        return seen
 
-        assert polled(0.5) == [] and watch.counters == {"recordings": 1}
-        counters["recording_aborted:ENOSPC"] = 1
-        assert polled(0.5) == ["ENOSPC"]
-        assert polled(0.3) == [] and watch.aborted == ["ENOSPC"]
-        queryable.undeclare()
-        assert polled(0.3) == []  # nobody answers: asked again, nothing reported
-    finally:
-        session.close()
+    assert polled(0.5) == [] and watch.counters == {"recordings": 1}
+    counters["recording_aborted:ENOSPC"] = 1
+    assert polled(0.5) == ["ENOSPC"]
+    assert polled(0.3) == [] and watch.aborted == ["ENOSPC"]
+    queryable.undeclare()
+    assert polled(0.3) == []  # nobody answers: asked again, nothing reported
 
 
 def test_the_trip_advice_fits_the_timing():
