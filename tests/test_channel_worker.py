@@ -1,5 +1,6 @@
 """Service.start_channel_worker: batches what arrived, in order, bounded; counts errors; ends at close."""
 
+import threading
 import time
 
 import zenoh
@@ -18,7 +19,7 @@ class _Collector(Service):
 
     def setup(self) -> None:
         self.start_channel_worker(self.keys.sensor_block, zenoh.handlers.FifoChannel(64), self._take,
-                                  self._period_s, limit=3)
+                                  self._period_s, threading.Lock(), limit=3)
 
     def _take(self, payloads: list[bytes]) -> None:
         self.calls.append(payloads)

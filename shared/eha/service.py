@@ -277,11 +277,12 @@ class Service:
         return thread
 
     def start_channel_worker(self, key: str, channel: Any, process: Callable[[list[bytes]], None],
-                             period_s: float, limit: int = 4096) -> None:
+                             period_s: float, lock: threading.Lock, limit: int = 4096) -> None:
         """Subscribe ``key`` through a bounded Zenoh ``channel`` and start the worker that drains it.
 
         Every ``period_s`` the worker takes what has arrived (at most ``limit`` payloads) and
-        calls ``process`` once with it, in order of arrival: no Python callback and no
+        calls ``process`` once with it under ``lock`` (the service's own, which its commands
+        take too), in order of arrival: no Python callback and no
         thread wake-up per message. Oversize payloads are counted and dropped
         (:meth:`oversize`); an exception in ``process`` is counted (``worker_error``) and
         logged. The wake-ups are timed, not driven by arrivals: a worker woken by each
@@ -300,7 +301,8 @@ class Service:
                 if not payloads:
                     continue
                 try:
-                    process(payloads)
+                    with lock:
+                        process(payloads)
                 except Exception:
                     self.count("worker_error")
                     log.exception("%s: processing %s failed", self.instance, key)

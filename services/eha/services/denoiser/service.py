@@ -101,14 +101,10 @@ class DenoiserService(Service):
         # A ring inside Zenoh, drained by the worker: no Python callback (and no thread wake-up) per
         # sample, and a worker that falls behind loses the oldest samples rather than holding up
         # Zenoh's receive path (and, through the hub, the loop that publishes them).
-        self.start_channel_worker(self._key, zenoh.handlers.RingChannel(self.cfg.queue_size), self._locked_process,
-                                  self.cfg.batch_wait_s)
+        self.start_channel_worker(self._key, zenoh.handlers.RingChannel(self.cfg.queue_size), self._process,
+                                  self.cfg.batch_wait_s, self._lock)
         self.command("denoiser", "config", self._cmd_config)
         self.subscribe(self.keys.command("denoiser", "config"), Request, self._put_config)
-
-    def _locked_process(self, payloads: list[bytes]) -> None:
-        with self._lock:
-            self._process(payloads)
 
     def _decode(self, payload: bytes) -> list:
         """The payload's plausible samples (``SensorSample`` s or a block's rows), in order."""

@@ -141,13 +141,7 @@ class FaultDetectorService(Service):
         import zenoh
 
         self.start_channel_worker(self._raw_key, zenoh.handlers.FifoChannel(self.cfg.queue_size),
-                                  self._locked(self._process_flow), self.cfg.batch_s, limit=8192)
-
-    def _locked(self, process):
-        def run(payloads: list[bytes]) -> None:
-            with self._lock:
-                process(payloads)
-        return run
+                                  self._process_flow, self.cfg.batch_s, self._lock, limit=8192)
 
     def _flow_blocks(self, payloads: list[bytes]) -> list[tuple[str, float, FlowRows, bool]]:
         """Decoded, plausible samples as blocks of one ``(source, dt)``, in order of arrival.
@@ -229,7 +223,7 @@ class FaultDetectorService(Service):
         import zenoh
 
         self.start_channel_worker(self._key, zenoh.handlers.FifoChannel(self.cfg.queue_size),
-                                  self._locked(self._process), self.cfg.batch_s)
+                                  self._process, self.cfg.batch_s, self._lock)
 
     def _process(self, payloads: list[bytes]) -> None:
         msgs = [m for p in payloads for m in self._checked(self._key, p)]
