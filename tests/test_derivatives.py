@@ -80,21 +80,26 @@ def test_streaming_equals_offline_in_interior():
 
 
 def test_step_equals_process_and_channels():
+    # One kernel for every block length: any split of the stream gives the same bits.
     rng = np.random.default_rng(1)
     x = rng.standard_normal((400, 3))
     a = SavitzkyGolayDerivative(3, window=31)
     per_sample = np.array([a.step(row) for row in x[:150]])
-    rest = a.process(x[150:])
+    rest = np.vstack([a.process(x[i:i + 10]) for i in range(150, 400, 10)])
     b = SavitzkyGolayDerivative(3, window=31)
     whole = b.process(x)
-    np.testing.assert_allclose(np.vstack([per_sample, rest]), whole, rtol=1e-10, atol=1e-6)
+    np.testing.assert_array_equal(np.vstack([per_sample, rest]), whole)
     single = SavitzkyGolayDerivative(3, window=31).process(x[:, 1])
-    np.testing.assert_allclose(whole[:, 1], single, rtol=1e-10, atol=1e-6)
+    np.testing.assert_array_equal(whole[:, 1], single)
     # process then step continues correctly
     c = SavitzkyGolayDerivative(3, window=31)
     c.process(x[:200])
     tail = np.array([c.step(row) for row in x[200:]])
-    np.testing.assert_allclose(tail, whole[200:], rtol=1e-10, atol=1e-6)
+    np.testing.assert_array_equal(tail, whole[200:])
+    # and equals the FIR over the padded history (the first sample repeated before the start)
+    padded = np.concatenate([np.repeat(x[:1, 1], 30), x[:, 1]])
+    direct = np.array([b.weights @ padded[k:k + 31] for k in range(400)])
+    np.testing.assert_allclose(whole[:, 1], direct, rtol=1e-12, atol=1e-9)
 
 
 def test_warmup_and_reset():

@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from eha.conditioning.regression import StreamingRegression, regression_velocity
+from eha.conditioning.regression import (StreamingRegression, regression_block, regression_state,
+                                         regression_velocity)
 
 
 @given(slope=st.floats(-1.0, 1.0), icpt=st.floats(-0.3, 0.3), window=st.integers(2, 120))
@@ -37,6 +38,21 @@ def test_streaming_equals_offline_over_long_run():
     reg = StreamingRegression(100, 1e-3)
     vs = np.array([reg.update(xi) for xi in x])
     np.testing.assert_allclose(vs, regression_velocity(x, 1e-3, 100), rtol=0, atol=1e-10)
+
+
+def test_block_equals_steps():
+    # The denoiser pushes blocks of any length; each must give the per-sample slopes exactly.
+    rng = np.random.default_rng(3)
+    x = 0.2 + np.cumsum(rng.standard_normal(700)) * 3e-5
+    reg = StreamingRegression(100, 1e-3)
+    per_sample = np.array([reg.update(xi) for xi in x])
+    buf, state = regression_state(100)
+    blocks = []
+    for lo, hi in ((0, 1), (1, 11), (11, 250), (250, 700)):
+        out = np.empty(hi - lo)
+        regression_block(buf, state, x[lo:hi], 1e-3, out)
+        blocks.append(out)
+    np.testing.assert_array_equal(np.concatenate(blocks), per_sample)
 
 
 def test_delay_and_reset():

@@ -109,6 +109,17 @@ def regression_step(buf, st, x_new, dt):
     return num / den
 
 
+@njit(cache=True, error_model="numpy")
+def regression_block(buf, st, x, dt, out):  # pragma: no cover - compiled
+    """:func:`regression_step` for each sample of ``x`` in turn; the slopes go to ``out``.
+
+    One compiled call per block instead of one per sample (the dispatch costs about as
+    much as the step itself).
+    """
+    for k in range(x.shape[0]):
+        out[k] = regression_step(buf, st, x[k], dt)
+
+
 class StreamingRegression:
     """Sample-by-sample regression velocity (eq 32 corrected).
 

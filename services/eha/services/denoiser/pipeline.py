@@ -41,7 +41,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from eha.conditioning.denoise import DenoiseOptions
 from eha.conditioning.derivatives import SavitzkyGolayDerivative
-from eha.conditioning.regression import regression_state, regression_step
+from eha.conditioning.regression import regression_block, regression_state
 from eha.conditioning.streaming import StreamingDenoiser
 from eha.sanity import SampleLimits, bad_sample_reason  # re-exported: the limits are shared by every consumer
 
@@ -120,9 +120,6 @@ class ConditionedBlock(NamedTuple):
     acceleration: NDArray[np.float64]
     jerk: NDArray[np.float64]
 
-
-#: Blocks shorter than this go through the per-sample Savitzky-Golay path.
-_BLOCK_MIN = 16
 
 # Columns of the float ring buffer.
 _T, _PA, _PB, _X, _V, _A, _J = range(7)
@@ -250,15 +247,9 @@ class ConditioningPipeline:
         first = self._denoiser.emitted
         self._file(first, slice(_PA, _PB + 1), self._denoiser.push(lanes))
         vel = np.empty(m)
-        for i in range(m):
-            vel[i] = regression_step(self._reg_buf, self._reg_state, x[i], self.dt)
+        regression_block(self._reg_buf, self._reg_state, x, self.dt, vel)
         self._file(n0 - cfg.velocity_lag, _V, vel)
-        if m < _BLOCK_MIN:
-            # A one-sample block through lfilter costs ~50x a dot product.
-            acc = np.array([self._acc.step(v) for v in x])
-            jerk = np.array([self._jerk.step(v) for v in x])
-        else:
-            acc, jerk = self._acc.process(x), self._jerk.process(x)
+        acc, jerk = self._acc.process(x), self._jerk.process(x)
         self._file(n0 - cfg.derivative_lag, _A, acc)
         self._file(n0 - cfg.derivative_lag, _J, jerk)
         self._n = n0 + m
