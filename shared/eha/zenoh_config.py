@@ -12,6 +12,7 @@ directly, so samples do not take the extra hop through the hub.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Literal
 
@@ -20,6 +21,14 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from .keys import DEFAULT_HUB, validate_segment
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
+
+#: Zenoh's runtime threads (the ``ZENOH_RUNTIME`` environment variable, read when a process
+#: first needs them): one RX worker instead of Zenoh's two. With two, the work-stealing
+#: scheduler woke both for each message received; at 1 kHz that is 1000 more wake-ups a
+#: second in every process that receives a per-sample stream, and a wake-up costs 50-85 us of
+#: CPU on a 2-core VM (docs/architecture.md, "Wake-ups"). A ``ZENOH_RUNTIME`` set by the user
+#: is left as it is.
+ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 
 
 class SecuritySettings(BaseModel):
@@ -137,7 +146,11 @@ def _insert_security(conf, sec: SecuritySettings, mode: str, rig: str) -> None:
 
 
 def to_zenoh_config(settings: ZenohSettings):
-    """Build a :class:`zenoh.Config` (imported here so that numerics never import zenoh)."""
+    """Build a :class:`zenoh.Config` (imported here so that numerics never import zenoh).
+
+    Also sets :data:`ZENOH_RUNTIME` for this process (and the services it starts), unless set.
+    """
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     import zenoh
 
     conf = zenoh.Config.from_file(str(settings.config_file)) if settings.config_file else zenoh.Config()
