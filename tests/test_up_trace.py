@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 import tracemalloc
 
 import numpy as np
@@ -106,30 +107,38 @@ def test_memory_is_flat_however_long_the_run():
     assert grown < 10_000, grown  # a list per column would hold ~10 MB by now
 
 
-def test_status_inbox_is_bounded_and_counts_what_it_drops():
+def _put_all(session, key: str, n: int, width: int = 4) -> None:
+    pub = session.declare_publisher(key)
+    for k in range(n):
+        pub.put(k.to_bytes(width, "big"))
+    pub.undeclare()
+
+
+def _take_until(inbox: StatusInbox, n: int, timeout_s: float = 5.0) -> list[int]:
+    taken: list[int] = []
+    deadline = time.monotonic() + timeout_s
+    while len(taken) < n and time.monotonic() < deadline:
+        taken += [int.from_bytes(p, "big") for p in inbox.take()]
+        time.sleep(0.01)
+    return taken
+
+
+def test_status_inbox_keeps_the_newest_and_counts_an_overflow(isolated_session):
     inbox = StatusInbox(capacity=100)
-    for k in range(250):
-        inbox.put(k.to_bytes(2, "big"))
+    inbox.subscribe(isolated_session, "test/status")
+    _put_all(isolated_session, "test/status", 250)  # local delivery: in the ring when put returns
     taken = [int.from_bytes(p, "big") for p in inbox.take()]
-    assert taken == list(range(150, 250)) and inbox.dropped == 150
-    assert list(inbox.take()) == []
+    assert taken == list(range(150, 250)) and inbox.overflows == 1
+    assert inbox.take() == [] and inbox.overflows == 1
 
 
-def test_status_inbox_loses_nothing_uncounted_while_the_loop_drains():
-    inbox = StatusInbox(capacity=64)
-    n = 20_000
-    taken: list[bytes] = []
-
-    def produce() -> None:
-        for k in range(n):
-            inbox.put(k.to_bytes(4, "big"))
-
-    producer = threading.Thread(target=produce)
+def test_status_inbox_loses_nothing_while_the_loop_drains(isolated_session):
+    inbox = StatusInbox(capacity=20_000)
+    assert inbox.take() == []  # before the subscription: nothing, no error
+    inbox.subscribe(isolated_session, "test/status")
+    n = 5_000
+    producer = threading.Thread(target=_put_all, args=(isolated_session, "test/status", n))
     producer.start()
-    while producer.is_alive():
-        taken.extend(inbox.take())
+    taken = _take_until(inbox, n)
     producer.join()
-    taken.extend(inbox.take())
-    seqs = [int.from_bytes(p, "big") for p in taken]
-    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # in order, none twice
-    assert len(seqs) + inbox.dropped == n
+    assert taken == list(range(n)) and inbox.overflows == 0

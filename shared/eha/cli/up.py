@@ -13,7 +13,6 @@ import sys
 import tempfile
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -134,33 +133,35 @@ def trip_advice(note: str, timing: str) -> str:
 
 
 class StatusInbox:
-    """Control-status payloads from the Zenoh callback to ``eha up``'s loop, bounded.
+    """Control-status payloads from Zenoh to ``eha up``'s loop, through a bounded ring.
 
-    The callback only keeps the bytes: decoding there would slow the transport down enough
-    for Zenoh to drop status samples; the loop decodes (and releases) them. A loop held up
-    for ``capacity`` samples loses the oldest, counted in ``dropped``.
+    The subscription has a Zenoh ``RingChannel``: no Python callback per status. A
+    callback would run on a Python thread of zenoh-python's, woken for every one of
+    the 1000 statuses a second (3.9 % of a core, docs/architecture.md), or, run
+    directly, would hold the hub's receive thread on the GIL (under ``--secure`` every
+    message of the rig passes through it). The loop drains the ring; a ring found full
+    means the loop fell ``capacity`` statuses behind and the oldest were overwritten,
+    counted in ``overflows``.
     """
 
     def __init__(self, capacity: int = 20_000) -> None:  # 20 s of a 1 kHz loop
         self.capacity = capacity
-        self.dropped = 0
-        self._payloads: deque[bytes] = deque(maxlen=capacity)
-        self._lock = threading.Lock()  # held for an append or a swap: the callback never waits long
+        self.overflows = 0
+        self._subscriber = None
 
-    def put(self, payload: bytes) -> None:
-        with self._lock:
-            if len(self._payloads) == self.capacity:
-                self.dropped += 1
-            self._payloads.append(payload)
+    def subscribe(self, session, key: str):
+        import zenoh
 
-    def on_sample(self, sample) -> None:
-        self.put(sample.payload.to_bytes())
+        self._subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(self.capacity))
+        return self._subscriber
 
     def take(self) -> list[bytes]:
-        """Everything queued, oldest first; the inbox is empty afterwards."""
-        with self._lock:
-            taken = list(self._payloads)
-            self._payloads.clear()
+        """Everything queued, oldest first (none before :meth:`subscribe`)."""
+        taken: list[bytes] = []
+        while self._subscriber is not None and (sample := self._subscriber.try_recv()) is not None:
+            taken.append(sample.payload.to_bytes())
+        if len(taken) >= self.capacity:
+            self.overflows += 1
         return taken
 
 
@@ -637,7 +638,7 @@ def up(
                              f"enforced by the hub and checked by each of the {len(names)} services")
         if "dashboard" in names:
             typer.echo(f"dashboard: http://{dashboard_listen}/")
-        sub = hub.declare_subscriber(key, inbox.on_sample)
+        sub = inbox.subscribe(hub, key)
         if load:
             typer.echo(request(hub, tgt.keys.command("sim", "load"), {"mass": load}).message)
         ack = request(hub, tgt.keys.command("control", "gains"), {"set": "controller", "kind": controller})
@@ -727,9 +728,9 @@ def up(
         advice = trip_advice(trace.note, timing)
         if advice:
             typer.echo(f"  ({advice})")
-    if inbox.dropped:
-        typer.secho(f"  {'statuses not summarised':22s} {inbox.dropped}: eha up's own loop fell "
-                    f"{inbox.capacity} statuses behind", fg=typer.colors.YELLOW)
+    if inbox.overflows:
+        typer.secho(f"  {'statuses not summarised':22s} eha up's own loop fell {inbox.capacity} statuses "
+                    f"behind {inbox.overflows} time(s); the oldest were lost", fg=typer.colors.YELLOW)
     late_line = late_commands_line(sim_counters)
     if late_line:
         typer.echo(f"  {late_line}")
