@@ -39,19 +39,27 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def process_name(pid: int) -> str | None:
+    """What ``eha up`` started as ``pid``: its services (``python -m eha.compose <name>[+<name>...]``),
+    or ``eha-up`` for ``eha up`` itself; None if it is gone."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            argv = fh.read().split(b"\0")
+    except OSError:
+        return None
+    return argv[argv.index(b"eha.compose") + 1].decode() if b"eha.compose" in argv[:-1] else "eha-up"
+
+
 def proc_figures(pid: int) -> tuple[str, int, float] | None:
     """(name, threads, RSS in MB) of a live process, None if it is gone."""
     try:
         with open(f"/proc/{pid}/status") as fh:
             fields = dict(line.split(":", 1) for line in fh if ":" in line)
-        with open(f"/proc/{pid}/cmdline", "rb") as fh:
-            argv = fh.read().split(b"\0")
     except OSError:
         return None
-    if "VmRSS" not in fields:  # exiting (a zombie holds no memory)
+    name = process_name(pid)
+    if "VmRSS" not in fields or name is None:  # exiting (a zombie holds no memory)
         return None
-    # eha up starts its services as `python -m eha.compose <name>[+<name>...]`: name them by that.
-    name = argv[argv.index(b"eha.compose") + 1].decode() if b"eha.compose" in argv[:-1] else "eha-up"
     return name, int(fields["Threads"]), int(fields["VmRSS"].split()[0]) / 1024.0
 
 
