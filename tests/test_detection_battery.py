@@ -65,6 +65,23 @@ def test_decidable_fraction_is_counted_after_the_start_up_window():
     assert c["decidable_with_startup"] == pytest.approx(16 / 40)
 
 
+def test_the_reasons_of_the_undecidable_decisions_are_shares_of_the_class():
+    t = np.arange(1, 41) * 0.5
+    reason = np.full(t.size, "", dtype=object)
+    reason[20:26] = "closed chamber at charge pressure (make-up check valve)"  # 6 of the 21 after start-up
+    reason[26:28] = "no pressure excitation"
+    reason[:19] = "warming up"  # the start-up window: not counted
+    ready = reason == ""
+    empty = np.zeros(t.size)
+    r = CaseResult(CaseSpec(0, "idle", 0, "none", 0.0, 0.0, 20.0, 0), 0.0, t, ready, np.zeros(t.size, bool),
+                   np.full(t.size, "none"), empty, empty, empty, reason.astype(str))
+    s = summarise([r], startup_s=10.0)
+    assert s["classes"]["idle"]["why_not"] == [
+        ("closed chamber at charge pressure (make-up check valve)", pytest.approx(6 / 21)),
+        ("no pressure excitation", pytest.approx(2 / 21))]
+    assert "| 28.6 % closed chamber at charge pressure; 9.5 % no pressure excitation |" in tables(s)
+
+
 def test_a_development_set_shares_no_rig_and_no_seed_with_the_reported_battery():
     reported = battery_cases(50, 10.0)
     dev = battery_cases(12, 1.0, first_plant=1000)

@@ -319,9 +319,14 @@ def summarise(results: list[CaseResult], window_s: float = 10.0, startup_s: floa
             after = [r.ready[r.t >= startup_s] for r in rs]
             ready = np.concatenate(after)
             per_rig = [float(a.mean()) for a in after if a.size]
+            # why the rest is not decidable: the commonest reasons, as shares of all the class's decisions
+            why = np.concatenate([r.reason[r.t >= startup_s][~r.ready[r.t >= startup_s]] for r in rs])
+            names, counts = np.unique(why, return_counts=True)
             out["classes"][cls] = {"decidable": float(ready.mean()) if ready.size else np.nan,
                                    "worst_rig": min(per_rig) if per_rig else np.nan, "decisions": int(ready.size),
-                                   "decidable_with_startup": float(np.concatenate([r.ready for r in rs]).mean())}
+                                   "decidable_with_startup": float(np.concatenate([r.ready for r in rs]).mean()),
+                                   "why_not": [(str(n), c / ready.size) for c, n in
+                                               sorted(zip(counts, names), reverse=True)[:3]]}
     for kind, value in FAULTS:
         rs = [r for r in results if r.spec.fault == kind and r.spec.value == value]
         if not rs:
@@ -380,10 +385,13 @@ def tables(summary: dict) -> str:
         lines += [f"Fractal DoF, healthy: {f['false']} detections of {f['decisions']} ready points "
                   f"({f['hours']:.2f} h).", ""]
     lines += ["| motion class | decidable (flow balance, after the start-up window) | worst rig | decisions "
-              "| decidable with the start-up |", "|---|---|---|---|---|"]
+              "| decidable with the start-up | not decidable: commonest reasons (share of the decisions) |",
+              "|---|---|---|---|---|---|"]
     for cls, c in summary["classes"].items():
+        why = "; ".join(f"{100 * share:.1f} % {reason.split(' (')[0]}" for reason, share in c["why_not"]
+                        if share >= 0.0005)
         lines.append(f"| {cls} | {100 * c['decidable']:.1f} % | {100 * c['worst_rig']:.1f} % | {c['decisions']} "
-                     f"| {100 * c['decidable_with_startup']:.1f} % |")
+                     f"| {100 * c['decidable_with_startup']:.1f} % | {why or 'none'} |")
     lines += ["", "| fault | cases | detected (right type, decidable, from onset + 10 s) | decidable after onset "
               "| first detection median / max s (never) | median estimate error (worst) | misattributed decisions "
               "| fractal DoF detected |", "|---|---|---|---|---|---|---|---|"]
