@@ -252,7 +252,7 @@ class SavitzkyGolayDerivative:
 
 
 @njit(cache=True, error_model="numpy")
-def _ring_fir(buf, slot, weights, block, out):  # pragma: no cover - compiled
+def _ring_fir(buf, slot, weights, block, out):
     """Push ``block`` (n, channels) into the double ring ``buf``; ``out`` = the FIR over the last window.
 
     Each sample is stored twice, so the last ``window`` samples are always one contiguous

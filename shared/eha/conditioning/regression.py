@@ -110,7 +110,7 @@ def regression_step(buf, st, x_new, dt):
 
 
 @njit(cache=True, error_model="numpy")
-def regression_block(buf, st, x, dt, out):  # pragma: no cover - compiled
+def regression_block(buf, st, x, dt, out):
     """:func:`regression_step` for each sample of ``x`` in turn; the slopes go to ``out``.
 
     One compiled call per block instead of one per sample (the dispatch costs about as
