@@ -25,7 +25,7 @@ LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
 #: Zenoh's runtime threads (the ``ZENOH_RUNTIME`` environment variable, read when a process
 #: first needs them): one RX worker instead of Zenoh's two. With two, the work-stealing
 #: scheduler woke both for each message received; at 1 kHz that is 1000 more wake-ups a
-#: second in every process that receives a per-sample stream, and a wake-up costs 50-85 us of
+#: second in every process that receives a per-sample stream, and a wake-up costs 50-140 us of
 #: CPU on a 2-core VM (docs/architecture.md, "Wake-ups"). A ``ZENOH_RUNTIME`` set by the user
 #: is left as it is.
 ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
