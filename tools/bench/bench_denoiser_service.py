@@ -119,9 +119,8 @@ def main(argv: list[str] | None = None) -> int:
         what = "one 10-row block" if feed == "block" else f"{block} samples"
         print(f"in process, {what} per call: {work:.1f} us/sample (pydantic codec baseline {base:.1f} us, "
               f"ratio {work / base:.2f}); at 1 kHz {work / 10:.1f} % of a core")
-    idle = args.idle_ms * 1e-3
-    work, _ = in_process(args.samples, args.repeat, 10, "block", idle)
-    hot, _ = in_process(args.samples, args.repeat, 10, "block")
+    hot = work  # the last line's calls, back to back
+    work, _ = in_process(args.samples, args.repeat, 10, "block", args.idle_ms * 1e-3)
     print(f"in process, one 10-row block per call after {args.idle_ms:g} ms idle (as between the worker's "
           f"wake-ups): {work:.1f} us/sample, {work / hot:.2f}x the same calls back to back ({hot:.1f} us); "
           f"at 1 kHz {work / 10:.1f} % of a core")
