@@ -11,6 +11,7 @@ from eha.control.arbiter import (
     FuzzyArbiter,
     arbiter_blend,
     arbiter_weights,
+    time_median,
 )
 
 dofs = st.floats(0.0, 5.0)
@@ -248,3 +249,15 @@ def test_latch_undecidable_time_pauses_and_counts_only_when_the_fault_is_seen_ag
     for _ in range(100):  # undecidable from the start: never latches, holds nothing
         st = blind.step(0.0, dt, 0.9, True, decidable=False)
     assert not st.latched and st.held_s == 0.0
+
+
+@given(st.lists(st.sampled_from([0.0, 0.07, 0.15, 0.3, 0.55, 0.8]), min_size=1, max_size=60),
+       st.sampled_from([1e-3, 0.5]))
+def test_time_median_of_equal_samples_is_the_median(dofs, dt):
+    runs = []
+    for d in dofs:  # run-length coded, as the latch keeps them
+        if runs and runs[-1][0] == d:
+            runs[-1][1] += dt
+        else:
+            runs.append([d, dt])
+    assert time_median(runs) == pytest.approx(float(np.median(dofs)), abs=1e-12)

@@ -34,6 +34,7 @@ __all__ = [
     "arbiter_weights",
     "arbiter_blend",
     "DofLatch",
+    "time_median",
     "LatchState",
 ]
 
@@ -176,6 +177,32 @@ class FuzzyArbiter:
         return w_h * np.asarray(u_h, dtype=np.float64) + w_f * np.asarray(u_f, dtype=np.float64)
 
 
+def time_median(runs, tol: float = 1e-9) -> float:
+    """Median of a piecewise-constant signal given as ``[value, duration]`` runs.
+
+    With equal durations per sample this is ``np.median`` of the samples (the mean
+    of the two middle values when the halves meet between them, to ``tol``); a
+    1 kHz controller's 20 s hold is then a few runs rather than 20 000 samples.
+
+    Examples
+    --------
+    >>> time_median([[0.8, 5.0], [0.3, 5.0], [0.8, 5.0], [0.3, 5.0]])
+    0.55
+    >>> time_median([[0.1, 1.0], [0.5, 3.0]])
+    0.5
+    """
+    ordered = sorted(runs)
+    half = 0.5 * sum(w for _, w in ordered)
+    acc = 0.0
+    for i, (value, w) in enumerate(ordered):
+        acc += w
+        if acc > half + tol:
+            return float(value)
+        if acc >= half - tol and i + 1 < len(ordered):
+            return 0.5 * (float(value) + float(ordered[i + 1][0]))
+    return float(ordered[-1][0])
+
+
 class LatchState(NamedTuple):
     """Output of :meth:`DofLatch.step`."""
 
@@ -260,9 +287,13 @@ class DofLatch:
             self._held += self._unseen + dt
             self._unseen = 0.0
             if track:
-                self._hold_dofs.append(float(dof))
+                runs = self._hold_runs
+                if runs and runs[-1][0] == dof:
+                    runs[-1][1] += dt
+                else:
+                    runs.append([float(dof), dt])
             if self._held >= self.hold_s - self.TIME_TOL:
-                level = float(np.median(self._hold_dofs)) if track else float(dof)
+                level = time_median(self._hold_runs, self.TIME_TOL) if track else float(dof)
                 if not self._latched:
                     self._latched = True
                     self._dof_set = level
@@ -270,11 +301,11 @@ class DofLatch:
                     self._dof_set = level
                 if track:  # the next hold starts afresh
                     self._held = 0.0
-                    self._hold_dofs = []
+                    self._hold_runs = []
         else:
             self._held = 0.0
             self._unseen = 0.0
-            self._hold_dofs = []
+            self._hold_runs = []
         return self.state
 
     @property
@@ -288,4 +319,4 @@ class DofLatch:
         self._dof_set = 0.0
         self._held = 0.0
         self._unseen = 0.0
-        self._hold_dofs: list[float] = []
+        self._hold_runs: list[list[float]] = []  # [DoF, seconds] of the hold so far, run-length coded

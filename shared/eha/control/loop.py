@@ -138,6 +138,10 @@ class LoopSettings(BaseModel):
     joystick_v_max: float = Field(default=0.07, gt=0, le=0.5, description="full-scale joystick reference [m/s]")
     arbiter: ArbiterConfig = Field(default_factory=ArbiterConfig)
     latch_hold_s: float = Field(default=20.0, gt=0, description="continuous indication before DoF_set latches [s]")
+    latch_severity: Literal["thesis", "track"] = Field(
+        default="thesis", description="thesis: latch the DoF that completes the hold, then the detector sleeps "
+        "(section 5.4.2); track: latch the hold's median DoF and raise it while the fault grows "
+        "(eha.control.arbiter.DofLatch)")
     ftc_tracking: bool = Field(default=True, description="both FOPIDs track the blended output (bumpless latch)")
 
 
@@ -164,7 +168,7 @@ class VelocityLoop:
         self.rate_hz = float(rate_hz)
         self.dt = 1.0 / self.rate_hz
         self._bp = settings.arbiter.as_array()
-        self.latch = DofLatch(settings.latch_hold_s)
+        self.latch = DofLatch(settings.latch_hold_s, severity=settings.latch_severity)
         self.mode: str = "idle"
         self.reset()
 

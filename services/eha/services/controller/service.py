@@ -86,7 +86,7 @@ class ControllerService(Service):
     counter_names = ("runs", "source_restarts", "restarts_held", "sequence_gaps", "position_rebased",
                      "implausible_samples", "held_outputs", "rejected_unanswered", "actuator_state_foreign_source",
                      "runs_ended_by_guard_trip", "runs_ended_by_outside_disarm", "runs_ended_by_actuator_restart",
-                     "dof_latched", "fault_status_unusable", "trial_reverts")
+                     "dof_latched", "dof_set_raised", "fault_status_unusable", "trial_reverts")
 
     def __init__(self, settings: ControllerSettings, session) -> None:
         super().__init__(settings, session)
@@ -120,6 +120,7 @@ class ControllerService(Service):
         self._seq = 0
         self._denoised: tuple[float, float] | None = None
         self._was_latched = False
+        self._dof_set = 0.0
         self._trip_note = ""
         # Online tuning: candidate gains are trials that revert unless confirmed.
         self._trial = TrialGains(settings.loop.healthy)
@@ -317,7 +318,9 @@ class ControllerService(Service):
             if self.hops is not None:
                 self.hops.mark("computed", msg.seq)
             latched_now = out.latched and not self._was_latched
+            raised = out.latched and not latched_now and out.dof_set > self._dof_set
             self._was_latched = out.latched
+            self._dof_set = out.dof_set
             epoch = self._run_epoch
             if done:
                 self._t_start = None
@@ -347,7 +350,12 @@ class ControllerService(Service):
             self._actuator_request("disarm", {"reason": note or "profile finished"}, epoch)
         if latched_now:
             self.count("dof_latched")
-            self._detector_request("dormant")
+            # The thesis's latch holds DoF_set and lets the detector sleep; one that tracks
+            # the severity (latch_severity = "track") needs the detector's indications.
+            if loop.latch.state.detector_dormant:
+                self._detector_request("dormant")
+        if raised:
+            self.count("dof_set_raised")
 
     def _fault_state_note(self, t: float) -> str:
         """A note when a detector that reported before is now dead or silent (caller holds the lock)."""
@@ -555,6 +563,7 @@ class ControllerService(Service):
             if self.loop is not None:
                 self.loop.maintenance_done()
             self._was_latched = False
+            self._dof_set = 0.0
             # The detector's last pre-repair indication must not count towards a new latch.
             self._fault.clear()
         ack = self._wait(self._detector_request("activate"), "activate")
