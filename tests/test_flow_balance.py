@@ -297,3 +297,56 @@ def test_bulk_modulus_band_is_widened_by_the_air_a_low_pressure_estimate_cannot_
     for t in (1.0, 1.5):
         r = d.update(FlowEstimate(t, 0.0, 0, 450e6, 0.01, 10, True, leak_se_lpm=0.01, beta_p=0.8e6))
     assert r.detected and r.fault_type == "bulk_modulus"
+
+
+def test_leave_one_out_range_matches_refitting_without_each_equation():
+    from eha.detection.flow_balance import _fit, _least_leave_one_out
+
+    rng = np.random.default_rng(3)
+    n = 9
+    s = rng.uniform(800.0, 1500.0, n)
+    c = rng.normal(0.0, 2e3, (n, 2))
+    ok = np.ones((n, 2), bool)
+    ok[::3, 1] = False  # some blocks have one valid chamber equation
+    y = 2e-9 * s[:, None] + c / 700e6 + rng.normal(0.0, 1e-6, (n, 2))
+    y[4, 0] += 2e-5  # one equation far off
+    st = FlowBalanceSettings(max_corr=1.0)
+    full = _fit(y, s, c, ok, st)
+    refits = []
+    for i, j in zip(*np.nonzero(ok)):
+        without = ok.copy()
+        without[i, j] = False
+        refits.append(_fit(y, s, c, without, st)[0])
+    assert full[6] == pytest.approx(min(refits), rel=1e-9)
+    assert min(refits) < full[0] - 0.5 * (max(refits) - min(refits))  # the far equation pulls the leak up
+    yv, sv, cv = y[ok], np.broadcast_to(s[:, None], ok.shape)[ok], c[ok]
+    # only one equation carries a pressure across the piston: without it the leak is not determined
+    lone = np.zeros(5)
+    lone[0] = 1000.0
+    assert _least_leave_one_out(yv[:5], lone, cv[:5], st.beta_prior, 1.0 / st.beta_nominal) == -np.inf
+
+
+def test_a_leak_that_rests_on_one_equation_is_not_decided():
+    from eha.detection.flow_balance import HINGES
+
+    # healthy record; at 14.3 s the position reading jumps 26 mm down (an encoder glitch): the
+    # one block across it reads about 10 L/min of leak, the others none
+    rec = synthetic(0.0, seconds=20.0, seed=1, p_ramp=0.5e6)
+    rec["x"] = rec["x"] - 0.026 * (np.arange(rec["x"].size) * DT >= 14.3)
+    est = flow_estimates(flow_blocks(**rec, dt=DT), ST)
+    at = [e for e in est if 14.5 <= e.t <= 24.0 and e.ready]
+    assert at and all(e.leak_lpm > 0.3 and e.leak_loo_min_lpm < 0.1 for e in at)
+    # the point estimate decides here (leak_ci_z = 0): this glitch also widens the confidence
+    # interval past the threshold, but one with leverage on the bulk modulus need not (battery
+    # rig 35, docs/fault_detection.md)
+    robust = FlowBalanceModel(threshold_lpm=0.2, leak_leave_one_out=True)
+    plain = FlowBalanceModel(threshold_lpm=0.2)
+    for e in at:
+        assert FlowDecision(plain).update(e).detected
+        r = FlowDecision(robust).update(e)
+        assert not r.ready and not r.detected and r.reason == HINGES
+    # a real leak of 1.2 L/min: every equation carries it, and it is decided
+    k_l = 1.2 / 6e4 / np.sqrt(np.sqrt(ST.dp_ref ** 2 + ST.dp_smooth ** 2))
+    leak = flow_estimates(flow_blocks(**synthetic(k_l, seconds=20.0, seed=1, p_ramp=0.5e6), dt=DT), ST)[-1]
+    assert leak.leak_loo_min_lpm > 1.0
+    assert FlowDecision(robust).update(leak).detected

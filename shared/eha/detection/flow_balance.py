@@ -186,6 +186,9 @@ class FlowBalanceModel(BaseModel):
     leak_ci_z: float = Field(
         0.0, ge=0, description="a leak needs leak - z * SE above threshold_lpm, health leak + z * SE at or below "
         "it; a window between the two is not decidable; 0: the point estimate decides")
+    leak_leave_one_out: bool = Field(
+        False, description="a leak needs every fit that leaves out one equation above threshold_lpm too; one that "
+        "does not is not decidable")
 
     @model_validator(mode="after")
     def _check(self):
@@ -235,6 +238,7 @@ REASONS = ("", "port open or valve settling", "warming up", "closed chamber at c
 
 #: Why a ready estimate is not decided (``leak_ci_z``).
 UNCERTAIN = "leak estimate too uncertain (its confidence interval contains the threshold)"
+HINGES = "leak decision rests on one equation (leaving it out crosses the threshold)"
 
 
 class FlowDecision:
@@ -245,7 +249,10 @@ class FlowDecision:
     estimate).  A window whose confidence interval contains the threshold
     cannot tell a leak from none and is not decided (the healthy band was set on
     well-excited commissioning windows; a window with few or ill-fitting
-    equations has a wider interval than those).  Otherwise, a bulk-modulus change is reported
+    equations has a wider interval than those).  With ``leak_leave_one_out`` a
+    leak also needs the least of the window's fits without one equation above
+    the threshold: a window whose leak rests on a single equation is not decided
+    either.  Otherwise, a bulk-modulus change is reported
     when the median of the last ``beta_points`` well-excited bulk-modulus
     estimates leaves ``beta_band`` (its DoF is 0: the arbiter's faulty
     controller is for leakage).  With ``air_uncertainty`` in the settings both
@@ -274,6 +281,8 @@ class FlowDecision:
         half = m.leak_ci_z * est.leak_se_lpm if m.leak_ci_z > 0.0 else 0.0
         if not (est.leak_lpm - half > m.threshold_lpm or est.leak_lpm + half <= m.threshold_lpm):
             return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False, UNCERTAIN)
+        if m.leak_leave_one_out and est.leak_lpm > m.threshold_lpm and not est.leak_loo_min_lpm > m.threshold_lpm:
+            return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False, HINGES)
         if est.leak_lpm > m.threshold_lpm:
             conf = float(min(1.0, 1.0 - m.threshold_lpm / est.leak_lpm))
             return FlowDecisionResult(est.t, float(m.dof(est.leak_lpm)), True, "internal_leakage", conf,
@@ -328,6 +337,7 @@ class FlowEstimate:
     reason: str = ""  # the commonest rejection in the window when not ready
     leak_se_lpm: float = np.nan  # standard error of leak_lpm (from the window fit's residuals)
     beta_p: float = np.nan  # closed-chamber pressure at which beta was measured (|c|-weighted mean), Pa
+    leak_loo_min_lpm: float = -np.inf  # least leak_lpm of the fits that each leave out one equation
 
 
 def _ssqrt(dp, dp_s):
@@ -470,19 +480,21 @@ def _block_rows(vol, x, p_a, p_b, sol_y, sol_z, i0, n, dt, st, since_y, since_z,
 
 def _no_fit(rows: int) -> tuple:
     """The :func:`_fit` result of a window without an estimate (``rows`` as :func:`_fit` counts them)."""
-    return np.nan, np.nan, rows, np.inf, np.inf, np.nan
+    return np.nan, np.nan, rows, np.inf, np.inf, np.nan, -np.inf
 
 
 def _fit(y, s, c, ok, st: FlowBalanceSettings, p=None):
     """Least squares of ``y = K s + g c`` over the valid equations, ``g = 1/beta`` pulled to nominal.
 
-    Returns ``(K, beta, rows, beta_rel_se, k_se, beta_p)``: ``beta_rel_se`` is the standard
+    Returns ``(K, beta, rows, beta_rel_se, k_se, beta_p, k_loo)``: ``beta_rel_se`` is the standard
     error of ``g`` relative to ``g`` (inf when the window has no pressure
     excitation), so that a bulk-modulus decision can ignore poorly excited windows;
     ``k_se`` is the standard error of ``K``, so that a leak decision can ignore an
     estimate too uncertain to tell a leak from none; ``beta_p`` is the mean pressure
     ``p`` (per block and chamber) of the valid equations, weighted by their ``|c|``:
-    where the bulk modulus was measured.
+    where the bulk modulus was measured; ``k_loo`` is the least ``K`` of the window
+    without any one of its equations, so that a leak decision can ignore a window
+    whose leak rests on a single equation.
     """
     yv, sv, cv = y[ok], np.broadcast_to(s[:, None], ok.shape)[ok], c[ok]
     rows = int(yv.size)
@@ -505,7 +517,24 @@ def _fit(y, s, c, ok, st: FlowBalanceSettings, p=None):
     corr = abs(sv @ cv) / np.sqrt((sv @ sv) * (cv @ cv) + 1e-300)
     if corr > st.max_corr:
         return _no_fit(-rows)  # negative rows: valid equations, but not separable
-    return float(k), (float(1.0 / g) if g > 0 else np.inf), rows, rel_se, k_se, beta_p
+    k_loo = _least_leave_one_out(yv, sv, cv, st.beta_prior, g0)
+    return float(k), (float(1.0 / g) if g > 0 else np.inf), rows, rel_se, k_se, beta_p, k_loo
+
+
+def _least_leave_one_out(yv, sv, cv, beta_prior, g0):
+    """The least ``K`` of the fits that each leave out one equation (same prior on ``g``).
+
+    Each fit is :func:`_fit`'s normal equations without that equation's terms (closed form, no
+    refit); a window that is singular without some equation gives ``-inf``.
+    """
+    ss, sc, cc = sv @ sv - sv * sv, sv @ cv - sv * cv, cv @ cv - cv * cv
+    sy, cy = sv @ yv - sv * yv, cv @ yv - cv * yv
+    lam = beta_prior * cc + 1e-300
+    m11 = cc + lam
+    det = ss * m11 - sc * sc
+    if not (det > 1e-12 * (ss * m11 + 1e-300)).all():
+        return -np.inf
+    return float(((m11 * sy - sc * (cy + lam * g0)) / det).min())
 
 
 def _window_fit(y, s, c, ok, why, st, p=None):
@@ -530,14 +559,15 @@ def _window_fit(y, s, c, ok, why, st, p=None):
 
 
 def _estimate(t, fit, full, st, reason=""):
-    k, beta, rows, rel_se, k_se, beta_p = fit
+    k, beta, rows, rel_se, k_se, beta_p, k_loo = fit
     ready = bool(full and rows >= st.min_rows and np.isfinite(k))
     if not full:
         reason = "warming up"
     to_lpm = np.sqrt(np.sqrt(st.dp_ref ** 2 + st.dp_smooth ** 2)) * M3S_TO_LPM
     leak = float(k * to_lpm) if np.isfinite(k) else np.nan
     return FlowEstimate(t=float(t), leak_lpm=leak, k_l=k, beta=beta, beta_rel_se=rel_se, rows=rows, ready=ready,
-                        reason="" if ready else reason, leak_se_lpm=float(k_se * to_lpm), beta_p=beta_p)
+                        reason="" if ready else reason, leak_se_lpm=float(k_se * to_lpm), beta_p=beta_p,
+                        leak_loo_min_lpm=float(k_loo * to_lpm))
 
 
 def flow_blocks(u, sol_y, sol_z, x, p_a, p_b, dt, settings=FlowBalanceSettings(), t0=0.0) -> FlowBlocks:
@@ -829,7 +859,7 @@ def _nuisance_fit(y, a):
 def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95, 1.0, 1.05, 1.1),
                zeta_grid=(0.0, 0.7, 0.85, 1.0, 1.2),
                max_cross_lpm_7mpa=1.5, max_half_diff_lpm=0.15, max_window_s=30.0, beta_ci_z=2.0, leak_ci_z=2.0,
-               max_corr=0.95,
+               leak_leave_one_out=True, max_corr=0.95,
                min_dp=0.2e6,
                source="", created=None, **calibrate_kw) -> FlowBalanceModel:
     """Self-calibration of the nuisance parameters from healthy operation on the rig, then the healthy bands.
@@ -870,7 +900,8 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     when ``beta_ci_z`` standard errors keep it outside the band widened by what
     unresolved entrained air could do at its pressure (:func:`air_ambiguity`), and a
     leak (or its absence) only when ``leak_ci_z`` standard errors keep the estimate
-    on one side of the threshold.
+    on one side of the threshold, and a leak only when it does not rest on one
+    equation (``leak_leave_one_out``).
 
     Raises
     ------
@@ -942,7 +973,7 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     except ValueError as exc:
         raise CommissioningError(f"{exc}: the commissioning motion must put {min_dp / 1e6:g} MPa across the piston "
                                  "(run it with a load)") from exc
-    update = {"beta_ci_z": beta_ci_z, "leak_ci_z": leak_ci_z}
+    update = {"beta_ci_z": beta_ci_z, "leak_ci_z": leak_ci_z, "leak_leave_one_out": leak_leave_one_out}
     if held_out:
         q = float(np.quantile(held_out, quantile))
         update["threshold_lpm"] = max(model.threshold_lpm, (1.0 + margin) * q)
