@@ -188,6 +188,7 @@ class DenoiserService(Service):
     def _publish(self, out: ConditionedBlock, source: str, delay: int) -> None:
         key = self.keys.sensor_denoised
         cols = [c.tolist() for c in out]
+        published = 0
         for seq, t, p_a, p_b, x, v, a, j in zip(*cols):
             try:
                 msg = DenoisedSample(source=source, seq=seq, t=t, p_a=p_a, p_b=p_b, x=x, velocity=v,
@@ -197,7 +198,8 @@ class DenoiserService(Service):
                 self.count("unpublishable")
                 continue
             self.publish(key, msg)
-        self.count("published", len(cols[0]))
+            published += 1
+        self.count("published", published)
 
     # -- runtime configuration ------------------------------------------------------------
     def _apply(self, args: dict[str, Any]) -> tuple[bool, str, ConditioningConfig]:
