@@ -350,3 +350,26 @@ def test_a_leak_that_rests_on_one_equation_is_not_decided():
     leak = flow_estimates(flow_blocks(**synthetic(k_l, seconds=20.0, seed=1, p_ramp=0.5e6), dt=DT), ST)[-1]
     assert leak.leak_loo_min_lpm > 1.0
     assert FlowDecision(robust).update(leak).detected
+
+
+def test_held_out_fit_keeps_a_coefficient_the_other_records_do_not_excite():
+    from eha.detection.flow_balance import _held_out_fit, _nuisance_fit
+
+    rng = np.random.default_rng(5)
+    true = np.array([0.06, 0.04, 2e-13, 1e-13, 1.5e-9, 0.0])
+    n = 300
+    a = np.column_stack([rng.normal(0, 1e-4, n), rng.normal(0, 1e-4, n), rng.uniform(0, 3e6, n),
+                         rng.uniform(0, 3e6, n), rng.normal(0, 1e3, n), rng.normal(0, 1e-4, n)])
+    held = np.arange(n) < 100  # the one record in which chamber A moves
+    a[~held, 0] = 0.0
+    y = a @ true + rng.normal(0, 1e-8, n)
+    full, _ = _nuisance_fit(y, a)
+    full_norm = np.sqrt((a * a).sum(axis=0))
+    free, _ = _nuisance_fit(y[~held], a[~held])
+    assert free[0] == 0.0  # left free, the unexcited coefficient is lost
+    kept = _held_out_fit(y[~held], a[~held], full, full_norm, 0.1)
+    assert kept[0] == full[0]
+    assert kept[1:] == pytest.approx(free[1:], rel=1e-6, abs=1e-18)
+    # every coefficient excited by the other records: the plain fit
+    some = np.arange(n) % 3 > 0
+    assert np.array_equal(_held_out_fit(y[some], a[some], full, full_norm, 0.1), _nuisance_fit(y[some], a[some])[0])

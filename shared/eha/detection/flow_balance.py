@@ -845,21 +845,39 @@ def _nuisance_rows(records, dt, st: FlowBalanceSettings):
 _NUISANCE_LOWER = np.array([-np.inf, -np.inf, 0.0, 0.0, 0.0, 0.0])
 
 
-def _nuisance_fit(y, a):
+def _nuisance_fit(y, a, lower=_NUISANCE_LOWER):
     from scipy.optimize import lsq_linear
 
     scale = np.sqrt((a * a).sum(axis=0))
     scale[scale == 0.0] = 1.0
-    res = lsq_linear(a / scale, y, bounds=(_NUISANCE_LOWER, np.inf), method="bvls")
+    res = lsq_linear(a / scale, y, bounds=(lower, np.inf), method="bvls")
     coef = res.x / scale
     resid = y - a @ coef
     return coef, float(resid @ resid / max(1, y.size - a.shape[1]))
 
 
+def _held_out_fit(y, a, full_coef, full_norm, min_share: float):
+    """Nuisance fit of the records other than a held-out one.
+
+    A coefficient whose regressor those records hardly excite (its norm under ``min_share``
+    of the norm over all records) is not identified by them: it keeps the full fit's value,
+    and the others are fitted around it. Left free, such a coefficient came out 0 and the
+    held-out record read that error as a leak: on a 7-8 kg rig only the four-pulse record
+    closes chamber A while the rod moves, so without it the A-side area correction (4-6.5 %)
+    went to 0, and the held-out threshold to 1.2-1.8 L/min (docs/fault_detection.md).
+    """
+    fixed = np.sqrt((a * a).sum(axis=0)) < min_share * full_norm
+    if not fixed.any():
+        return _nuisance_fit(y, a)[0]
+    coef = np.array(full_coef, dtype=np.float64)
+    coef[~fixed] = _nuisance_fit(y - a[:, fixed] @ coef[fixed], a[:, ~fixed], _NUISANCE_LOWER[~fixed])[0]
+    return coef
+
+
 def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95, 1.0, 1.05, 1.1),
                zeta_grid=(0.0, 0.7, 0.85, 1.0, 1.2),
                max_cross_lpm_7mpa=1.5, max_half_diff_lpm=0.15, max_window_s=30.0, beta_ci_z=2.0, leak_ci_z=2.0,
-               leak_leave_one_out=True, max_corr=0.95,
+               leak_leave_one_out=True, max_corr=0.95, held_out_min_share=0.1,
                min_dp=0.2e6,
                source="", created=None, **calibrate_kw) -> FlowBalanceModel:
     """Self-calibration of the nuisance parameters from healthy operation on the rig, then the healthy bands.
@@ -894,7 +912,9 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     The leak threshold and the bulk-modulus band are set on motion the fit has
     not seen: besides the in-sample healthy quantiles of
     :func:`calibrate_flow_balance`, each record is judged with the nuisance fit
-    of the other records (leave one record out), and the wider band is kept.
+    of the other records (leave one record out; a coefficient they excite with
+    less than ``held_out_min_share`` of its regressor's norm over all records keeps
+    the full fit's value, :func:`_held_out_fit`), and the wider band is kept.
     The operating settings decide only blocks with ``min_dp`` or more across
     the piston (the fit itself uses every valid block), a bulk-modulus change only
     when ``beta_ci_z`` standard errors keep it outside the band widened by what
@@ -959,9 +979,12 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     beta_margin, beta_points = calibrate_kw.get("beta_margin", 0.1), calibrate_kw.get("beta_points", 40)
     held_out, held_out_betas = [], []
     if len(records) > 1:
+        _, a_all = _nuisance_rows(records, dt, grid_st)
+        full_norm = np.sqrt((a_all * a_all).sum(axis=0))
         for k, rec in enumerate(records):
             y_k, a_k = _nuisance_rows(records[:k] + records[k + 1:], dt, grid_st)
-            st_k = _commissioned(grid_st, _nuisance_fit(y_k, a_k)[0], max_window_s, max_corr, min_dp)
+            coef_k = _held_out_fit(y_k, a_k, coef, full_norm, held_out_min_share)
+            st_k = _commissioned(grid_st, coef_k, max_window_s, max_corr, min_dp)
             est = flow_estimates(flow_blocks(rec["u"], rec["sol_y"], rec["sol_z"], rec["x"], rec["p_a"], rec["p_b"],
                                              dt, st_k), st_k)
             held_out += [abs(e.leak_lpm) for e in est if e.ready]
