@@ -373,3 +373,19 @@ def test_held_out_fit_keeps_a_coefficient_the_other_records_do_not_excite():
     # every coefficient excited by the other records: the plain fit
     some = np.arange(n) % 3 > 0
     assert np.array_equal(_held_out_fit(y[some], a[some], full, full_norm, 0.1), _nuisance_fit(y[some], a[some])[0])
+
+
+def test_a_window_with_no_valid_equation_of_its_own_is_not_extended_into_the_past():
+    from eha.detection.flow_balance import REASONS
+
+    st = FlowBalanceSettings(max_window_s=30.0)
+    rec = synthetic(0.0, seconds=45.0, seed=4, p_ramp=0.5e6)
+    # from 20 s the closed chamber sits at charge pressure: no equation is valid any more
+    t = np.arange(rec["p_a"].size) * DT
+    rec["p_a"] = np.where(t >= 20.0, 0.5e6, rec["p_a"])
+    rec["p_b"] = np.where(t >= 20.0, 0.45e6, rec["p_b"])
+    est = flow_estimates(flow_blocks(**rec, dt=DT), st)
+    at = {round(e.t, 1): e for e in est}
+    assert at[19.5].ready and at[25.0].ready  # the newest 10 s still hold valid equations
+    for e in (e for e in est if e.t >= 30.5):  # every valid one is older than the window
+        assert not e.ready and e.reason == REASONS[3], (e.t, e.reason)

@@ -538,12 +538,19 @@ def _least_leave_one_out(yv, sv, cv, beta_prior, g0):
 
 
 def _window_fit(y, s, c, ok, why, st, p=None):
-    """Fit over the newest ``window_blocks`` blocks, extended back (up to all given) while too few are valid."""
+    """Fit over the newest ``window_blocks`` blocks, extended back (up to all given) while too few are valid.
+
+    Only a window that still holds a valid equation is extended: one whose every equation
+    is older than ``window_s`` would decide the present from the past (a leak that began
+    since would go unseen while the detector reported a decision), so it is not decided,
+    with the reason of its newest blocks.
+    """
     w = st.window_blocks()
     n = y.shape[0]
     lo = max(0, n - w)
-    while lo > 0 and int(ok[lo:].sum()) < st.min_rows:
-        lo -= 1
+    if ok[lo:].any():
+        while lo > 0 and int(ok[lo:].sum()) < st.min_rows:
+            lo -= 1
     fit = _fit(y[lo:], s[lo:], c[lo:], ok[lo:], st, None if p is None else p[lo:])
     reason = ""
     if fit[2] < 0:
