@@ -946,8 +946,8 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
             raise CommissioningError(f"only {y.size} valid block equations in the commissioning records")
         coef, s2 = _nuisance_fit(y, a)
         if best is None or s2 < best[0]:
-            best = (s2, st, coef)
-    _, st, coef = best
+            best = (s2, st, coef, a)
+    _, st, coef, a_all = best
     e_a, e_b, k_lam, k_case, g, air = coef
     # cross flow and case drain are nearly collinear (the closed chamber carries the pressure):
     # the guard is on their sum, the healthy flow lost from a closed chamber at 7 MPa
@@ -986,7 +986,6 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     beta_margin, beta_points = calibrate_kw.get("beta_margin", 0.1), calibrate_kw.get("beta_points", 40)
     held_out, held_out_betas = [], []
     if len(records) > 1:
-        _, a_all = _nuisance_rows(records, dt, grid_st)
         full_norm = np.sqrt((a_all * a_all).sum(axis=0))
         for k, rec in enumerate(records):
             y_k, a_k = _nuisance_rows(records[:k] + records[k + 1:], dt, grid_st)
