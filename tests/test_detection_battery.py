@@ -136,7 +136,7 @@ def test_commissioning_learns_the_rig_and_refuses_a_growing_leak():
     # gap flows run from high to low pressure: both terms >= 0, a healthy loss at 7 MPa
     lost_7mpa = (st.k_cross_lam + st.k_case) * 7e6 * 6e4
     assert st.k_cross_lam >= 0.0 and st.k_case >= 0.0 and 0.0 < lost_7mpa < 1.5
-    assert st.max_window_s > st.window_s
+    assert st.max_window_s > st.window_s and st.onset_min_rows == 4
     assert "held out (leave one record out)" in model.source
     # decisions with their uncertainty: the leak's confidence interval, and the air the fit
     # cannot resolve (up to the plausible 0.5 %) around the bulk-modulus band

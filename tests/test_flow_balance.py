@@ -150,8 +150,9 @@ def test_closed_chamber_at_charge_pressure_is_not_used():
 def test_streaming_equals_batch(chunks):
     rec = synthetic(2.0e-8, seconds=14.0, seed=3, p_ramp=0.5e6)
     rec["sol_y"][7000:7300] = False  # a valve change mid-record
-    batch = flow_estimates(flow_blocks(**rec, dt=DT), ST)
-    fb, out, i, n = FlowBalance(ST), [], 0, len(rec["u"])
+    on = ST.model_copy(update={"onset_min_rows": 4})
+    batch = flow_estimates(flow_blocks(**rec, dt=DT, settings=on), on)
+    fb, out, i, n = FlowBalance(on), [], 0, len(rec["u"])
     for c in chunks * (n // max(sum(chunks), 1) + 1):
         if i >= n:
             break
@@ -162,6 +163,10 @@ def test_streaming_equals_batch(chunks):
     for a, b in zip(out, batch):
         assert a.t == pytest.approx(b.t, abs=1e-9) and a.ready == b.ready and a.rows == b.rows
         assert (np.isnan(a.leak_lpm) and np.isnan(b.leak_lpm)) or a.leak_lpm == pytest.approx(b.leak_lpm, abs=1e-9)
+        assert a.onset_rows == b.onset_rows
+        assert (np.isnan(a.onset_leak_lpm) and np.isnan(b.onset_leak_lpm)) or \
+            a.onset_leak_lpm == pytest.approx(b.onset_leak_lpm, abs=1e-9)
+    assert any(a.onset_rows for a in out)
 
 
 def test_dof_table_passes_the_thesis_points_and_is_monotone():
@@ -389,3 +394,57 @@ def test_a_window_with_no_valid_equation_of_its_own_is_not_extended_into_the_pas
     assert at[19.5].ready and at[25.0].ready  # the newest 10 s still hold valid equations
     for e in (e for e in est if e.t >= 30.5):  # every valid one is older than the window
         assert not e.ready and e.reason == REASONS[3], (e.t, e.reason)
+
+
+def _onset_refit(yv, sv, cv, post, lam, g0, drop=None):
+    """K_post of the two-leak fit with the last ``post`` equations after the split, by normal equations."""
+    keep = np.ones(yv.size, bool)
+    if drop is not None:
+        keep[drop] = False
+    after = np.arange(yv.size) >= yv.size - post
+    a = np.stack([np.where(after, 0.0, sv), np.where(after, sv, 0.0), cv], -1)[keep]
+    m = a.T @ a + np.diag([0.0, 0.0, lam])
+    return np.linalg.solve(m, a.T @ yv[keep] + np.array([0.0, 0.0, lam * g0]))[1]
+
+
+def test_onset_fit_finds_the_change_point_and_its_leave_one_out_matches_refits():
+    from eha.detection.flow_balance import _fit, _onset_fit
+
+    rng = np.random.default_rng(11)
+    n, post, k1 = 18, 7, 3e-8  # the last 7 equations carry a leak of about 1.6 L/min
+    st = FlowBalanceSettings(max_corr=1.0)
+    g0 = 1.0 / st.beta_nominal
+    s = rng.uniform(800.0, 1500.0, n)
+    c = rng.normal(0.0, 2e3, n)
+    y = np.where(np.arange(n) >= n - post, k1, 0.0) * s + c * g0 + rng.normal(0.0, 1e-7, n)
+    k_post, k_se, rows, k_loo = _onset_fit(y, s, c, st.beta_prior, g0, 4)
+    assert rows == post
+    assert k_post == pytest.approx(k1, rel=0.02) and 0.0 < k_se < 0.02 * k1
+    # the one-leak fit of the whole window mixes the healthy past with the leak
+    whole = _fit(y[:, None], s, c[:, None], np.ones((n, 1), bool), st)[0]
+    assert 0.2 * k1 < whole < 0.8 * k1
+    lam = st.beta_prior * (c @ c)
+    assert k_post == pytest.approx(_onset_refit(y, s, c, post, lam, g0), rel=1e-9)
+    assert k_loo == pytest.approx(min(_onset_refit(y, s, c, post, lam, g0, i) for i in range(n)), rel=1e-9)
+    # too few equations for a split that leaves four after it and two before
+    assert np.isnan(_onset_fit(y[:5], s[:5], c[:5], st.beta_prior, g0, 4)[0])
+
+
+def test_a_leak_that_begins_inside_the_window_is_decided_from_the_equations_since():
+    # healthy for 20 s, then 0.5 L/min; the decision needs the interval and leave-one-out
+    t = np.arange(int(40.0 / DT) + 1) * DT
+    k_l = np.where(t >= 20.0, 0.5 / 6e4 / np.sqrt(np.sqrt(ST.dp_ref ** 2 + ST.dp_smooth ** 2)), 0.0)
+    rec = synthetic(k_l, seconds=40.0, seed=4, p_ramp=0.5e6, q_noise=2e-6)
+    model = FlowBalanceModel(threshold_lpm=0.2, leak_ci_z=2.0, leak_leave_one_out=True)
+
+    def first_detection(settings):
+        decisions = FlowDecision(model).run(flow_estimates(flow_blocks(**rec, dt=DT, settings=settings), settings))
+        assert not any(d.detected for d in decisions if d.t <= 20.0)
+        first = next(d for d in decisions if d.detected)
+        return first.t - 20.0, first
+
+    window_only, plain = first_detection(ST)
+    with_onset, early = first_detection(ST.model_copy(update={"onset_min_rows": 4}))
+    assert with_onset <= 2.5 and window_only >= 5.0  # measured: 1.5 s and 6.5 s
+    assert early.onset and not plain.onset
+    assert early.leak_lpm == pytest.approx(0.5, rel=0.3)  # the equations since the onset, not the mix

@@ -117,6 +117,10 @@ class FlowBalanceSettings(BaseModel):
         description="weight of the nominal bulk modulus in the fit, as a share of the pressure excitation")
     max_window_s: PositiveFloat = Field(
         10.0, description="a window with fewer than min_rows valid equations extends back up to this long, s")
+    onset_min_rows: int = Field(
+        0, ge=0, description="> 0: also fit the window's newest equations apart from its older ones (a change "
+        "point, least residual over the splits that leave at least this many equations after it), so that a leak "
+        "that began inside the window is seen before the window holds only its equations; 0: off (commissioning: 4)")
     k_cross_lam: float = Field(
         0.0, description="healthy laminar cross-port flow (pump) per Pa of p_a - p_b, m^3/(s Pa) (commissioning)")
     k_case: float = Field(
@@ -229,6 +233,7 @@ class FlowDecisionResult:
     beta: float
     ready: bool
     reason: str = ""  # why the block cannot be decided ("" when ready)
+    onset: bool = False  # the leak was decided from the equations after the window's change point
 
 
 #: Why a chamber equation of a block is not valid (codes of FlowBlocks.a_why / b_why).
@@ -252,7 +257,10 @@ class FlowDecision:
     equations has a wider interval than those).  With ``leak_leave_one_out`` a
     leak also needs the least of the window's fits without one equation above
     the threshold: a window whose leak rests on a single equation is not decided
-    either.  Otherwise, a bulk-modulus change is reported
+    either.  The same two rules apply to the leak of the equations after the window's
+    change point (:func:`_onset_fit`, when the settings have ``onset_min_rows``): a leak
+    that began inside the window is decided from them (``onset`` in the result), while
+    the window's one fit still mixes it with the healthy past.  Otherwise, a bulk-modulus change is reported
     when the median of the last ``beta_points`` well-excited bulk-modulus
     estimates leaves ``beta_band`` (its DoF is 0: the arbiter's faulty
     controller is for leakage).  With ``air_uncertainty`` in the settings both
@@ -278,15 +286,15 @@ class FlowDecision:
         if not est.ready:
             return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False,
                                       est.reason or "not enough valid blocks")
-        half = m.leak_ci_z * est.leak_se_lpm if m.leak_ci_z > 0.0 else 0.0
-        if not (est.leak_lpm - half > m.threshold_lpm or est.leak_lpm + half <= m.threshold_lpm):
+        leak = self._leak(est.leak_lpm, est.leak_se_lpm, est.leak_loo_min_lpm)
+        if leak == "leak":
+            return self._leak_result(est.t, est.leak_lpm, beta, onset=False)
+        if self._leak(est.onset_leak_lpm, est.onset_se_lpm, est.onset_loo_min_lpm) == "leak":
+            return self._leak_result(est.t, est.onset_leak_lpm, beta, onset=True)
+        if leak == "uncertain":
             return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False, UNCERTAIN)
-        if m.leak_leave_one_out and est.leak_lpm > m.threshold_lpm and not est.leak_loo_min_lpm > m.threshold_lpm:
+        if leak == "hinges":
             return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, False, HINGES)
-        if est.leak_lpm > m.threshold_lpm:
-            conf = float(min(1.0, 1.0 - m.threshold_lpm / est.leak_lpm))
-            return FlowDecisionResult(est.t, float(m.dof(est.leak_lpm)), True, "internal_leakage", conf,
-                                      est.leak_lpm, beta, True)
         lo, hi = m.beta_band
         if m.settings.air_uncertainty > 0.0 and enough:
             ps = [b[2] for b in self._betas if np.isfinite(b[2])]
@@ -298,6 +306,20 @@ class FlowDecision:
             return FlowDecisionResult(est.t, 0.0, True, "bulk_modulus", float(min(1.0, 1.0 - 1.0 / ratio)),
                                       est.leak_lpm, beta, True)
         return FlowDecisionResult(est.t, 0.0, False, "none", 0.0, est.leak_lpm, beta, True)
+
+    def _leak(self, leak_lpm: float, se_lpm: float, loo_min_lpm: float) -> str:
+        """"leak", "healthy", "uncertain" (the interval holds the threshold) or "hinges" (one equation)."""
+        m = self.model
+        half = m.leak_ci_z * se_lpm if m.leak_ci_z > 0.0 else 0.0
+        if leak_lpm - half > m.threshold_lpm:
+            return "hinges" if m.leak_leave_one_out and not loo_min_lpm > m.threshold_lpm else "leak"
+        return "healthy" if leak_lpm + half <= m.threshold_lpm else "uncertain"
+
+    def _leak_result(self, t: float, leak_lpm: float, beta: float, onset: bool) -> FlowDecisionResult:
+        m = self.model
+        conf = float(min(1.0, 1.0 - m.threshold_lpm / leak_lpm))
+        return FlowDecisionResult(t, float(m.dof(leak_lpm)), True, "internal_leakage", conf, leak_lpm, beta, True,
+                                  onset=onset)
 
     def run(self, estimates) -> list[FlowDecisionResult]:
         """Decisions of a sequence of estimates, from a fresh state."""
@@ -338,6 +360,10 @@ class FlowEstimate:
     leak_se_lpm: float = np.nan  # standard error of leak_lpm (from the window fit's residuals)
     beta_p: float = np.nan  # closed-chamber pressure at which beta was measured (|c|-weighted mean), Pa
     leak_loo_min_lpm: float = -np.inf  # least leak_lpm of the fits that each leave out one equation
+    onset_leak_lpm: float = np.nan  # leak of the equations after the window's change point (onset_min_rows)
+    onset_se_lpm: float = np.inf  # its standard error
+    onset_rows: int = 0  # equations after the change point
+    onset_loo_min_lpm: float = -np.inf  # least onset_leak_lpm of the fits that each leave out one equation
 
 
 def _ssqrt(dp, dp_s):
@@ -537,6 +563,62 @@ def _least_leave_one_out(yv, sv, cv, beta_prior, g0):
     return float(((m11 * sy - sc * (cy + lam * g0)) / det).min())
 
 
+#: The :func:`_onset_fit` result when there is no change-point fit.
+_NO_ONSET = (np.nan, np.inf, 0, -np.inf)
+
+
+def _onset_fit(yv, sv, cv, beta_prior, g0, min_post):
+    """Change-point fit: the leak of the newest equations apart from the older ones, ``g`` shared.
+
+    ``y = K_pre s + g c`` before the split and ``y = K_post s + g c`` after it (time order,
+    ``g = 1/beta`` with :func:`_fit`'s prior); the split is the one of least residual among
+    those that leave ``min_post`` or more equations after it and two before.  Returns
+    ``(K_post, its standard error, equations after the split, least K_post of the fits that
+    each leave out one equation)``, or :data:`_NO_ONSET` when no split can be fitted.  A
+    leak that began inside the window shows here as soon as ``min_post`` equations follow
+    it, while the one-leak fit of the whole window still mixes it with the healthy past.
+    """
+    n = yv.size
+    posts = np.arange(min_post, n - 1)
+    if posts.size == 0:
+        return _NO_ONSET
+    lam = beta_prior * (cv @ cv) + 1e-300
+
+    def tail(v):  # sums over the last m equations, for each m in posts
+        return np.cumsum(v[::-1])[posts - 1]
+
+    qq, qc, qy = tail(sv * sv), tail(sv * cv), tail(sv * yv)
+    pp, pc, py = sv @ sv - qq, sv @ cv - qc, sv @ yv - qy
+    cc = np.full(posts.size, cv @ cv + lam)
+    zero = np.zeros(posts.size)
+    m = np.stack([np.stack([pp, zero, pc], -1), np.stack([zero, qq, qc], -1), np.stack([pc, qc, cc], -1)], -2)
+    rhs = np.stack([py, qy, np.full(posts.size, cv @ yv + lam * g0)], -1)
+    det = np.linalg.det(m)
+    fine = np.isfinite(det) & (det > 1e-12 * pp * qq * cc)
+    if not fine.any():
+        return _NO_ONSET
+    m, rhs, posts = m[fine], rhs[fine], posts[fine]
+    coef = np.linalg.solve(m, rhs[..., None])[..., 0]
+    after = np.arange(n)[None, :] >= (n - posts)[:, None]
+    fitted = np.where(after, coef[:, 1:2], coef[:, 0:1]) * sv + coef[:, 2:3] * cv
+    rss = ((yv - fitted) ** 2).sum(axis=1)
+    j = int(np.argmin(rss))
+    sigma2 = rss[j] / max(n - 3, 1)
+    inv = np.linalg.inv(m[j])
+    k_se = float(np.sqrt(sigma2 * inv[1, 1]))
+    # each equation's terms taken out of the chosen split's normal equations (the prior's weight
+    # kept): one batched solve, no refit of the data
+    a = np.stack([np.where(after[j], 0.0, sv), np.where(after[j], sv, 0.0), cv], -1)
+    m_out = m[j][None] - a[:, :, None] * a[:, None, :]
+    r_out = rhs[j][None] - a * yv[:, None]
+    d_out = np.linalg.det(m_out)
+    if not (np.isfinite(d_out) & (np.abs(d_out) > 1e-12 * abs(np.linalg.det(m[j])))).all():
+        k_loo = -np.inf
+    else:
+        k_loo = float(np.linalg.solve(m_out, r_out[..., None])[:, 1, 0].min())
+    return float(coef[j, 1]), k_se, int(posts[j]), k_loo
+
+
 def _window_fit(y, s, c, ok, why, st, p=None):
     """Fit over the newest ``window_blocks`` blocks, extended back (up to all given) while too few are valid.
 
@@ -554,7 +636,12 @@ def _window_fit(y, s, c, ok, why, st, p=None):
     fit = _fit(y[lo:], s[lo:], c[lo:], ok[lo:], st, None if p is None else p[lo:])
     reason = ""
     if fit[2] < 0:
-        return _no_fit(-fit[2]), "leak and bulk modulus not separable (too little pressure motion)"
+        return _no_fit(-fit[2]), "leak and bulk modulus not separable (too little pressure motion)", _NO_ONSET
+    onset = _NO_ONSET
+    if st.onset_min_rows > 0 and fit[2] >= st.min_rows and np.isfinite(fit[0]):
+        okw = ok[lo:]
+        onset = _onset_fit(y[lo:][okw], np.broadcast_to(s[lo:, None], okw.shape)[okw], c[lo:][okw],
+                           st.beta_prior, 1.0 / st.beta_nominal, st.onset_min_rows)
     if fit[2] < st.min_rows or not np.isfinite(fit[0]):
         # A block's reason is its closed chamber's (charge or relief pressure, warming up) rather
         # than "port open" of the other, which is the normal state of the other chamber.
@@ -562,11 +649,12 @@ def _window_fit(y, s, c, ok, why, st, p=None):
         codes = np.where((recent > 0).all(axis=1), recent.max(axis=1), 0) if recent.size else recent.ravel()
         codes = codes[codes > 0]
         reason = REASONS[int(np.bincount(codes).argmax())] if codes.size else "no pressure excitation"
-    return fit, reason
+    return fit, reason, onset
 
 
-def _estimate(t, fit, full, st, reason=""):
+def _estimate(t, fit, full, st, reason="", onset=_NO_ONSET):
     k, beta, rows, rel_se, k_se, beta_p, k_loo = fit
+    k_on, k_on_se, on_rows, k_on_loo = onset
     ready = bool(full and rows >= st.min_rows and np.isfinite(k))
     if not full:
         reason = "warming up"
@@ -574,7 +662,9 @@ def _estimate(t, fit, full, st, reason=""):
     leak = float(k * to_lpm) if np.isfinite(k) else np.nan
     return FlowEstimate(t=float(t), leak_lpm=leak, k_l=k, beta=beta, beta_rel_se=rel_se, rows=rows, ready=ready,
                         reason="" if ready else reason, leak_se_lpm=float(k_se * to_lpm), beta_p=beta_p,
-                        leak_loo_min_lpm=float(k_loo * to_lpm))
+                        leak_loo_min_lpm=float(k_loo * to_lpm), onset_leak_lpm=float(k_on * to_lpm),
+                        onset_se_lpm=float(k_on_se * to_lpm), onset_rows=on_rows,
+                        onset_loo_min_lpm=float(k_on_loo * to_lpm))
 
 
 def flow_blocks(u, sol_y, sol_z, x, p_a, p_b, dt, settings=FlowBalanceSettings(), t0=0.0) -> FlowBlocks:
@@ -626,9 +716,9 @@ def flow_estimates(blocks: FlowBlocks, settings=FlowBalanceSettings()) -> list[F
     out = []
     for j in range(blocks.t.size):
         lo = max(0, j + 1 - wmax)
-        fit, reason = _window_fit(blocks.y[lo:j + 1], blocks.s[lo:j + 1], blocks.c[lo:j + 1], ok[lo:j + 1],
-                                  why[lo:j + 1], st, None if blocks.p is None else blocks.p[lo:j + 1])
-        out.append(_estimate(blocks.t[j], fit, j + 1 >= w, st, reason))
+        fit, reason, onset = _window_fit(blocks.y[lo:j + 1], blocks.s[lo:j + 1], blocks.c[lo:j + 1], ok[lo:j + 1],
+                                         why[lo:j + 1], st, None if blocks.p is None else blocks.p[lo:j + 1])
+        out.append(_estimate(blocks.t[j], fit, j + 1 >= w, st, reason, onset))
     return out
 
 
@@ -699,11 +789,12 @@ class FlowBalance:
                 del v[:n]
             self._index += n
             rows = list(self._rows)
-            fit, reason = _window_fit(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
-                                      np.array([r[2] for r in rows]), np.array([(r[3], r[4]) for r in rows]),
-                                      np.array([(r[5], r[6]) for r in rows]), st, np.array([r[7] for r in rows]))
+            fit, reason, onset = _window_fit(
+                np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), np.array([r[2] for r in rows]),
+                np.array([(r[3], r[4]) for r in rows]), np.array([(r[5], r[6]) for r in rows]), st,
+                np.array([r[7] for r in rows]))
             out.append(_estimate(self._t_first + self._index * dt, fit, self._blocks >= st.window_blocks(), st,
-                                 reason))
+                                 reason, onset))
         return out
 
 
@@ -885,7 +976,7 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
                zeta_grid=(0.0, 0.7, 0.85, 1.0, 1.2),
                max_cross_lpm_7mpa=1.5, max_half_diff_lpm=0.15, max_window_s=30.0, beta_ci_z=2.0, leak_ci_z=2.0,
                leak_leave_one_out=True, max_corr=0.95, held_out_min_share=0.1,
-               min_dp=0.2e6,
+               min_dp=0.2e6, onset_min_rows=4,
                source="", created=None, **calibrate_kw) -> FlowBalanceModel:
     """Self-calibration of the nuisance parameters from healthy operation on the rig, then the healthy bands.
 
@@ -928,7 +1019,9 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
     unresolved entrained air could do at its pressure (:func:`air_ambiguity`), and a
     leak (or its absence) only when ``leak_ci_z`` standard errors keep the estimate
     on one side of the threshold, and a leak only when it does not rest on one
-    equation (``leak_leave_one_out``).
+    equation (``leak_leave_one_out``); a leak may also be decided from the equations
+    after the window's change point (``onset_min_rows``, :func:`_onset_fit`) under the
+    same two rules.
 
     Raises
     ------
@@ -975,7 +1068,7 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
         raise CommissioningError(f"the cross flow changed by {halves[1] - halves[0]:+.3f} L/min between the halves "
                                  "of commissioning (a leak developing?); not absorbed")
     grid_st = st
-    st = _commissioned(grid_st, coef, max_window_s, max_corr, min_dp)
+    st = _commissioned(grid_st, coef, max_window_s, max_corr, min_dp, onset_min_rows)
     note = (f"commissioned: effective areas A_a x{1.0 + e_a:.4f}, A_b x{1.0 + e_b:.4f}, tau_m {st.tau_m:.4f} s, "
             f"zeta {st.motor_zeta:g}, healthy cross flow + case drain {cross_7:.3f} L/min at 7 MPa, "
             f"beta {st.beta_nominal / 1e6:.0f} MPa, air {air:.4f}")
@@ -990,7 +1083,7 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
         for k, rec in enumerate(records):
             y_k, a_k = _nuisance_rows(records[:k] + records[k + 1:], dt, grid_st)
             coef_k = _held_out_fit(y_k, a_k, coef, full_norm, held_out_min_share)
-            st_k = _commissioned(grid_st, coef_k, max_window_s, max_corr, min_dp)
+            st_k = _commissioned(grid_st, coef_k, max_window_s, max_corr, min_dp, onset_min_rows)
             est = flow_estimates(flow_blocks(rec["u"], rec["sol_y"], rec["sol_z"], rec["x"], rec["p_a"], rec["p_b"],
                                              dt, st_k), st_k)
             held_out += [abs(e.leak_lpm) for e in est if e.ready]
@@ -1016,7 +1109,7 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
 
 
 def _commissioned(st: FlowBalanceSettings, coef, max_window_s: float, max_corr: float,
-                  min_dp: float) -> FlowBalanceSettings:
+                  min_dp: float, onset_min_rows: int = 0) -> FlowBalanceSettings:
     """Operating settings: the nuisance coefficients of :func:`_nuisance_rows` applied (the fit itself
     uses every valid block, whatever its pressure drop)."""
     e_a, e_b, k_lam, k_case, g, air = coef
@@ -1025,5 +1118,5 @@ def _commissioned(st: FlowBalanceSettings, coef, max_window_s: float, max_corr: 
                                "k_cross_lam": float(k_lam), "k_case": float(k_case),
                                "air_fraction": float(min(air, 0.05)),
                                "max_window_s": max(max_window_s, st.window_s), "max_corr": max_corr,
-                               "min_dp": min_dp})
+                               "min_dp": min_dp, "onset_min_rows": onset_min_rows})
     return st.model_copy(update={"beta_nominal": float(1.0 / g)}) if g > 0 else st

@@ -169,8 +169,10 @@ class FlowMonitor:
         self._out_seq += 1
         self.decisions += 1
         self.decidable += int(r.ready)
-        ind = {"leak_lpm": r.leak_lpm, "leak_se_lpm": est.leak_se_lpm, "bulk_modulus_mpa": r.beta / 1e6,
-               "bulk_modulus_at_mpa": est.beta_p / 1e6, "rows": float(est.rows)}
+        ind = {"leak_lpm": r.leak_lpm, "leak_se_lpm": est.onset_se_lpm if r.onset else est.leak_se_lpm,
+               "bulk_modulus_mpa": r.beta / 1e6, "bulk_modulus_at_mpa": est.beta_p / 1e6, "rows": float(est.rows)}
+        if r.onset:
+            ind["onset_rows"] = float(est.onset_rows)
         msg = FaultStatus(
             source=self.name, seq=self._out_seq, t=r.t, dof=r.dof, dof_sigma=0.0, dof_l=0.0, dof_4=0.0,
             indicators={k: float(v) for k, v in ind.items() if np.isfinite(v)},
