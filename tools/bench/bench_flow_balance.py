@@ -7,7 +7,9 @@ One simulated record (repeated dig-and-dump, 163 kg, 7 L/min from the middle;
 * the streaming form (``FlowBalance.push`` + ``FlowDecision.update``) in pushes of 1 / 16 / 100
   samples: cost per sample and share of one core at 1 kHz;
 * the baseline: the fractal online decision (``FaultDecision.step``, packaged calibration, on
-  the same record's P_B in MPa) with the same pushes.
+  the same record's P_B in MPa) with the same pushes;
+* the streaming form in pushes of 16 with the change-point fit on (``onset_min_rows = 4``, as
+  commissioning sets it), as a ratio to the same pushes without it.
 
 Usage: python tools/bench/bench_flow_balance.py [--seconds 600] [--repeat 3]
 Best of ``--repeat`` runs (the machine is shared and noisy).
@@ -62,6 +64,23 @@ def main() -> None:
 
         tf, tr = best(stream_flow, args.repeat), best(stream_fractal, args.repeat)
         print(f"| {size} | {1e6 * tf / m:.1f} | {100 * tf / m * FS:.1f} | {1e6 * tr / m:.1f} | {tr / tf:.2f} |")
+
+    def stream_with(settings):
+        def run():
+            fb, dec = FlowBalance(settings), FlowDecision(model)
+            for i in range(0, m, 16):
+                for e in fb.push(i / FS, 1 / FS, *(rec[k][i:i + 16] for k in COLS)):
+                    dec.update(e)
+        return run
+
+    # alternated, so that a noisy moment of the machine does not fall on one side only
+    without, with_onset = stream_with(st), stream_with(st.model_copy(update={"onset_min_rows": 4}))
+    off = on = float("inf")
+    for _ in range(args.repeat):
+        off, on = min(off, best(without, 1)), min(on, best(with_onset, 1))
+    print(f"\nstreaming, pushes of 16, change point on (onset_min_rows = 4): {1e6 * on / m:.1f} us/sample "
+          f"({100 * on / m * FS:.2f} % of a core at 1 kHz), {on / off:.2f}x the same pushes without it "
+          f"({1e6 * off / m:.1f} us/sample)")
 
 
 if __name__ == "__main__":
