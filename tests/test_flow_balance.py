@@ -448,3 +448,28 @@ def test_a_leak_that_begins_inside_the_window_is_decided_from_the_equations_sinc
     assert with_onset <= 2.5 and window_only >= 5.0  # measured: 1.5 s and 6.5 s
     assert early.onset and not plain.onset
     assert early.leak_lpm == pytest.approx(0.5, rel=0.3)  # the equations since the onset, not the mix
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(6, 40), seed=st.integers(0, 2**31 - 1))
+def test_onset_fit_is_the_least_residual_split_and_matches_its_refit(n, seed):
+    from eha.detection.flow_balance import _onset_fit
+
+    rng = np.random.default_rng(seed)
+    cfg = FlowBalanceSettings()
+    g0 = 1.0 / cfg.beta_nominal
+    s = rng.uniform(300.0, 1500.0, n)
+    c = rng.normal(0.0, 2e3, n)
+    y = rng.normal(0.0, 2e-8, n) * s + c * g0 + rng.normal(0.0, 1e-6, n)
+    k_post, k_se, rows, _ = _onset_fit(y, s, c, cfg.beta_prior, g0, 4)
+    assert 4 <= rows <= n - 2 and k_se > 0.0
+    lam = cfg.beta_prior * (c @ c)
+    assert k_post == pytest.approx(_onset_refit(y, s, c, rows, lam, g0), rel=1e-7, abs=1e-15)
+
+    def rss(post):
+        after = np.arange(n) >= n - post
+        a = np.stack([np.where(after, 0.0, s), np.where(after, s, 0.0), c], -1)
+        coef = np.linalg.solve(a.T @ a + np.diag([0.0, 0.0, lam]), a.T @ y + np.array([0.0, 0.0, lam * g0]))
+        return float(((y - a @ coef) ** 2).sum())
+
+    assert rss(rows) <= min(rss(m) for m in range(4, n - 1)) * (1 + 1e-9)
