@@ -325,3 +325,18 @@ def test_one_wild_seq_restarts_the_flow_stream_instead_of_dropping_what_follows(
     assert det.events["source_restarts"] == 2
     blocks = det._flow_blocks([payload(k) for k in range(400, 410)])
     assert [len(rows) for *_, rows, _ in blocks] == [10]
+
+
+def test_a_leak_decided_at_the_change_point_reports_that_fit_in_the_status():
+    from eha.detection.flow_balance import FlowEstimate
+
+    mon = FlowMonitor(default_model())
+    mon._t_start = 0.0
+    est = FlowEstimate(t=30.0, leak_lpm=0.9, k_l=1e-9, beta=7e8, beta_rel_se=0.05, rows=14, ready=True,
+                       leak_se_lpm=0.6, onset_leak_lpm=3.1, onset_se_lpm=0.2, onset_rows=5, onset_loo_min_lpm=2.8)
+    by_window = FlowDecisionResult(30.0, 0.3, True, "internal_leakage", 0.8, 0.9, 7e8, True)
+    at_onset = FlowDecisionResult(30.0, 0.3, True, "internal_leakage", 0.9, 3.1, 7e8, True, onset=True)
+    window_status, onset_status = mon._status(est, by_window), mon._status(est, at_onset)
+    assert window_status.indicators["leak_se_lpm"] == 0.6 and "onset_rows" not in window_status.indicators
+    assert onset_status.indicators["leak_lpm"] == 3.1 and onset_status.indicators["leak_se_lpm"] == 0.2
+    assert onset_status.indicators["onset_rows"] == 5.0
