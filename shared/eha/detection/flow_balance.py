@@ -509,6 +509,11 @@ def _no_fit(rows: int) -> tuple:
     return np.nan, np.nan, rows, np.inf, np.inf, np.nan, -np.inf
 
 
+def _valid_equations(y, s, c, ok):
+    """The valid equations of a window as flat arrays ``(y, s, c)``, in time order."""
+    return y[ok], np.broadcast_to(s[:, None], ok.shape)[ok], c[ok]
+
+
 def _fit(y, s, c, ok, st: FlowBalanceSettings, p=None):
     """Least squares of ``y = K s + g c`` over the valid equations, ``g = 1/beta`` pulled to nominal.
 
@@ -522,7 +527,7 @@ def _fit(y, s, c, ok, st: FlowBalanceSettings, p=None):
     without any one of its equations, so that a leak decision can ignore a window
     whose leak rests on a single equation.
     """
-    yv, sv, cv = y[ok], np.broadcast_to(s[:, None], ok.shape)[ok], c[ok]
+    yv, sv, cv = _valid_equations(y, s, c, ok)
     rows = int(yv.size)
     if rows < st.min_rows:
         return _no_fit(rows)
@@ -597,7 +602,7 @@ def _onset_fit(yv, sv, cv, beta_prior, g0, min_post):
     fine = np.isfinite(det) & (det > 1e-12 * pp * qq * cc)
     if not fine.any():
         return _NO_ONSET
-    m, rhs, posts = m[fine], rhs[fine], posts[fine]
+    m, rhs, posts, det = m[fine], rhs[fine], posts[fine], det[fine]
     coef = np.linalg.solve(m, rhs[..., None])[..., 0]
     after = np.arange(n)[None, :] >= (n - posts)[:, None]
     fitted = np.where(after, coef[:, 1:2], coef[:, 0:1]) * sv + coef[:, 2:3] * cv
@@ -612,7 +617,7 @@ def _onset_fit(yv, sv, cv, beta_prior, g0, min_post):
     m_out = m[j][None] - a[:, :, None] * a[:, None, :]
     r_out = rhs[j][None] - a * yv[:, None]
     d_out = np.linalg.det(m_out)
-    if not (np.isfinite(d_out) & (np.abs(d_out) > 1e-12 * abs(np.linalg.det(m[j])))).all():
+    if not (np.isfinite(d_out) & (np.abs(d_out) > 1e-12 * det[j])).all():
         k_loo = -np.inf
     else:
         k_loo = float(np.linalg.solve(m_out, r_out[..., None])[:, 1, 0].min())
@@ -637,12 +642,12 @@ def _window_fit(y, s, c, ok, why, st, p=None):
     reason = ""
     if fit[2] < 0:
         return _no_fit(-fit[2]), "leak and bulk modulus not separable (too little pressure motion)", _NO_ONSET
+    fitted = fit[2] >= st.min_rows and np.isfinite(fit[0])
     onset = _NO_ONSET
-    if st.onset_min_rows > 0 and fit[2] >= st.min_rows and np.isfinite(fit[0]):
-        okw = ok[lo:]
-        onset = _onset_fit(y[lo:][okw], np.broadcast_to(s[lo:, None], okw.shape)[okw], c[lo:][okw],
-                           st.beta_prior, 1.0 / st.beta_nominal, st.onset_min_rows)
-    if fit[2] < st.min_rows or not np.isfinite(fit[0]):
+    if fitted and st.onset_min_rows > 0:
+        onset = _onset_fit(*_valid_equations(y[lo:], s[lo:], c[lo:], ok[lo:]), st.beta_prior, 1.0 / st.beta_nominal,
+                           st.onset_min_rows)
+    if not fitted:
         # A block's reason is its closed chamber's (charge or relief pressure, warming up) rather
         # than "port open" of the other, which is the normal state of the other chamber.
         recent = why[max(0, n - w):]
@@ -1083,7 +1088,8 @@ def commission(records, dt, settings=FlowBalanceSettings(), tau_grid=(0.9, 0.95,
         for k, rec in enumerate(records):
             y_k, a_k = _nuisance_rows(records[:k] + records[k + 1:], dt, grid_st)
             coef_k = _held_out_fit(y_k, a_k, coef, full_norm, held_out_min_share)
-            st_k = _commissioned(grid_st, coef_k, max_window_s, max_corr, min_dp, onset_min_rows)
+            # the held-out pass reads the window fit's leak and bulk modulus only: no change point
+            st_k = _commissioned(grid_st, coef_k, max_window_s, max_corr, min_dp)
             est = flow_estimates(flow_blocks(rec["u"], rec["sol_y"], rec["sol_z"], rec["x"], rec["p_a"], rec["p_b"],
                                              dt, st_k), st_k)
             held_out += [abs(e.leak_lpm) for e in est if e.ready]
