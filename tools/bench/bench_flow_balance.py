@@ -50,31 +50,26 @@ def main() -> None:
           "| ratio fractal / flow |")
     print("|---|---|---|---|---|")
     m = min(n, 120_000)  # the streaming runs use the first 120 s
-    for size in (1, 16, 100):
-        def stream_flow():
-            fb, dec = FlowBalance(st), FlowDecision(model)
+
+    def stream_flow(settings, size):
+        def run():
+            fb, dec = FlowBalance(settings), FlowDecision(model)
             for i in range(0, m, size):
                 for e in fb.push(i / FS, 1 / FS, *(rec[k][i:i + size] for k in COLS)):
                     dec.update(e)
+        return run
 
+    for size in (1, 16, 100):
         def stream_fractal():
             fd = FaultDecision(fractal)
             for i in range(0, m, size):
                 fd.step(i / FS, 1 / FS, p_b[i:i + size])
 
-        tf, tr = best(stream_flow, args.repeat), best(stream_fractal, args.repeat)
+        tf, tr = best(stream_flow(st, size), args.repeat), best(stream_fractal, args.repeat)
         print(f"| {size} | {1e6 * tf / m:.1f} | {100 * tf / m * FS:.1f} | {1e6 * tr / m:.1f} | {tr / tf:.2f} |")
 
-    def stream_with(settings):
-        def run():
-            fb, dec = FlowBalance(settings), FlowDecision(model)
-            for i in range(0, m, 16):
-                for e in fb.push(i / FS, 1 / FS, *(rec[k][i:i + 16] for k in COLS)):
-                    dec.update(e)
-        return run
-
     # alternated, so that a noisy moment of the machine does not fall on one side only
-    without, with_onset = stream_with(st), stream_with(st.model_copy(update={"onset_min_rows": 4}))
+    without, with_onset = stream_flow(st, 16), stream_flow(st.model_copy(update={"onset_min_rows": 4}), 16)
     off = on = float("inf")
     for _ in range(args.repeat):
         off, on = min(off, best(without, 1)), min(on, best(with_onset, 1))
