@@ -7,6 +7,8 @@ import pytest
 from pydantic import ValidationError
 
 from eha.detection.dof import DegreeOfFault, MeasureThresholds, thesis_lab_rig
+from eha.control.arbiter import DofLatch
+from eha.detection.flow_balance import FlowDecisionResult
 from eha.detection.flow_balance import default_model as default_flow_model
 from eha.sim.scenario import (
     DEFAULT_CALIBRATION,
@@ -15,6 +17,7 @@ from eha.sim.scenario import (
     DetectionSpec,
     FaultSpec,
     ScenarioSpec,
+    chunk_indication,
     detector_model,
     named_scenario,
     run_scenario,
@@ -70,6 +73,36 @@ def test_online_latch_closes_after_ready_plus_hold(tmp_path):
     assert np.all(lp.dof_set[lp.t < run.latch_t] == 0.0)
     after = lp.dof_set[lp.t >= run.latch_t]
     assert after.size and np.all(after == after[0]) and after[0] > 0
+
+
+def _decision(t, *, leak=False, ready=True):
+    if not ready:
+        return FlowDecisionResult(t, 0.0, False, "none", 0.0, float("nan"), float("nan"), False,
+                                  "closed chamber at charge pressure (make-up check valve)")
+    if leak:
+        return FlowDecisionResult(t, 0.6, True, "internal_leakage", 0.9, 7.0, 7e8, True)
+    return FlowDecisionResult(t, 0.0, False, "none", 0.0, 0.0, 7e8, True)
+
+
+def test_chunk_latch_treats_undecidable_chunks_as_the_controller_service_does():
+    # 0.5 s decisions: 5 s of leak, 12.5 s the detector cannot see (mixed into the
+    # chunks at its edges), then leak again. The controller service feeds the latch
+    # each status with its `decidable`; the scenario runner feeds it chunk by chunk.
+    kinds = ["leak"] * 10 + ["blind"] * 25 + ["leak"] * 20
+    decisions = [_decision(0.5 * i, leak=k == "leak", ready=k != "blind") for i, k in enumerate(kinds)]
+    per_status = DofLatch(20.0)
+    status_latch_t = next(0.5 * (i + 1) for i, r in enumerate(decisions)
+                          if per_status.step(0.5 * i, 0.5, r.dof, r.detected, decidable=r.ready).latched)
+    chunked = DofLatch(20.0)
+    chunk_latch_t = next(0.5 * (i + 3) for i in range(0, len(decisions), 3)
+                         if chunked.step(0.5 * i, 1.5, *chunk_indication(decisions[i:i + 3])).latched)
+    assert status_latch_t == 20.0  # the blind 12.5 s count towards the hold between two indications
+    assert chunk_latch_t - status_latch_t < 1.5  # within one chunk of the per-status rule
+    assert chunked.state.dof_set == per_status.state.dof_set == 0.6
+    # A chunk whose decided decisions include a healthy one clears the hold; an empty one cannot see.
+    assert chunk_indication([_decision(0.0, leak=True), _decision(0.5)]) == (0.0, False, True)
+    assert chunk_indication([_decision(0.0, ready=False), _decision(0.5, leak=True)]) == (0.6, True, True)
+    assert chunk_indication([]) == (0.0, False, False)
 
 
 def test_thesis_preset_does_not_latch_on_the_simulator(tmp_path):

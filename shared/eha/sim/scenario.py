@@ -13,9 +13,11 @@ the services run, without Zenoh:
   denoiser, or the Savitzky-Golay jerk) and fed to the streaming fault
   decision (:class:`eha.detection.dof.FaultDecision`);
 * the chunk's decisions feed the DoF_set latch
-  (:class:`eha.control.arbiter.DofLatch`): the chunk counts as an indication
-  if every decision in it detected a fault, and the latch holds the DoF of
-  the chunk's last decision;
+  (:class:`eha.control.arbiter.DofLatch`, :func:`chunk_indication`): the chunk
+  counts as an indication if every decision in it that could decide detected
+  a fault, and the latch holds the DoF of the last of them; a chunk in which
+  the detector could not decide at all is "cannot see", as a status with
+  ``decidable: false`` is to the controller service;
 * the latched ``DoF_set`` is the arbiter input of the *next* chunk, i.e. the
   controller reacts one chunk (0.512 s at 1 kHz) after the detector, as a
   service reading ``fault/dof`` between samples would at the earliest.
@@ -87,6 +89,7 @@ __all__ = [
     "ScenarioResult",
     "ScenarioSpec",
     "build_controller",
+    "chunk_indication",
     "detector_model",
     "named_scenario",
     "run_scenario",
@@ -289,6 +292,21 @@ def switch_spikes(res: ClosedLoopResult, after_s: float = 0.3) -> np.ndarray:
                      if k + n <= res.v_true.size])
 
 
+def chunk_indication(results: list) -> tuple[float, bool, bool]:
+    """``(dof, detected, decidable)`` of one chunk's decisions, for :meth:`DofLatch.step`.
+
+    Only the decisions that could decide (``ready``) count, as for the controller
+    service, which feeds the latch each status's ``decidable``: the chunk indicates
+    the fault when every one of them detected it, and holds the DoF of the last;
+    a chunk without one (the detector could not see) neither clears a running
+    indication nor extends it by itself.
+    """
+    decided = [r for r in results if r.ready]
+    if not decided:
+        return 0.0, False, False
+    return float(decided[-1].dof), all(r.detected for r in decided), True
+
+
 def _run_one(spec: ScenarioSpec, load: float, ref: np.ndarray,
              model: DegreeOfFault | FlowBalanceModel | None) -> RunResult:
     fs = spec.rate_hz
@@ -337,9 +355,8 @@ def _run_one(spec: ScenarioSpec, load: float, ref: np.ndarray,
             dof_t.append(r.t)
             dof.append(r.dof)
             detected.append(r.detected)
-        indicated = bool(results) and all(r.detected for r in results)
         was = latch.state.latched
-        st = latch.step(k0 * dt, n * dt, results[-1].dof if results else 0.0, indicated)
+        st = latch.step(k0 * dt, n * dt, *chunk_indication(results))
         if st.latched and not was:
             latch_t = (k0 + n) * dt
     tr = np.vstack(chunks)
