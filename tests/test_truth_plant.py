@@ -169,6 +169,11 @@ def test_sample_truth_ranges_and_determinism():
         assert 0.0 <= r.to_array()[Q_AIR] <= 0.005
     assert len({r.plant.K_m for r in rigs}) == 40
     assert sample_truth(1, load=100.0).plant.m_load == 100.0
+    # A given load changes the load only: the same rig otherwise (scenario and simulator pass their load).
+    for s in (1, 10003):
+        free = sample_truth(s)
+        fixed = sample_truth(s, load=100.0)
+        assert fixed.model_copy(update={"plant": fixed.plant.model_copy(update={"m_load": free.plant.m_load})}) == free
 
 
 def test_truth_closed_loop_tracks_and_faults_apply():
@@ -182,3 +187,29 @@ def test_truth_closed_loop_tracks_and_faults_apply():
     assert leak.metrics["max_abs_u"] > r.metrics["max_abs_u"] + 0.3
     with pytest.raises(ValueError):
         run_closed_loop(dig_and_dump(), PlantParams(), truth=truth)
+
+
+def test_the_simulator_service_runs_the_truth_rig_of_its_seed_at_its_load():
+    from eha.services.simulator.service import SimulatorService, SimulatorSettings
+    from fakes import RecordingSession
+
+    settings = SimulatorSettings(timing="free", plant_model="truth", truth_seed=10003,
+                                 plant=PlantParams(m_load=163.0))
+    sim = SimulatorService(settings, RecordingSession())
+    rig = sample_truth(10003, load=163.0)
+    assert isinstance(sim.plant, TruthPlant)
+    assert sim.plant.truth == rig and sim.plant.params.m_load == 163.0
+    assert sim.plant.truth.air_fraction == sample_truth(10003).air_fraction
+
+
+def test_a_truth_scenario_runs_its_rig_and_differs_from_the_design_model():
+    from eha.sim.scenario import ControllerSpec, DetectionSpec, ScenarioSpec, run_scenario
+
+    base = ScenarioSpec(profile="dig-and-dump", loads=(163.0,), controller=ControllerSpec(kind="fopid"),
+                        detection=DetectionSpec(enabled=False))
+    design = run_scenario(base).runs[0].metrics["whole"]
+    truth = [run_scenario(base.model_copy(update={"plant": "truth", "plant_seed": s})).runs[0].metrics["whole"]
+             for s in (3, 4)]
+    for m in truth:
+        assert m["rmse"] < 0.04  # the healthy FOPID still tracks a rig within the plate-data tolerances
+    assert len({design["rmse"], truth[0]["rmse"], truth[1]["rmse"]}) == 3

@@ -200,6 +200,8 @@ def sample_truth(seed: int, load: float | None = None, base: PlantParams | None 
     """Draw a truth rig from ``seed``: plate data +-5 % and every effect within its literature range.
 
     ``load`` fixes the load mass (kg); otherwise it is drawn from 0-400 kg.
+    The draw is made either way, so ``sample_truth(S, load=L)`` is rig ``S``
+    with load ``L`` (every other parameter as ``sample_truth(S)``).
     The ranges are those of ``docs/model.md`` (section "Truth model").
     """
     rng = np.random.default_rng([0x7275_7468, int(seed)])
@@ -208,7 +210,9 @@ def sample_truth(seed: int, load: float | None = None, base: PlantParams | None 
     def pm5(v):
         return v * _u(rng, 0.95, 1.05)
 
-    m = _u(rng, 0.0, 400.0) if load is None else float(load)
+    m = _u(rng, 0.0, 400.0)
+    if load is not None:
+        m = float(load)
     plant = b.model_copy(update=dict(
         K_m=pm5(b.K_m), V_d=pm5(b.V_d), tau_m=pm5(b.tau_m), A_a=pm5(b.A_a),
         alpha_ab=min(0.95, pm5(b.alpha_ab)), V_oa=pm5(b.V_oa), V_ob=pm5(b.V_ob),
