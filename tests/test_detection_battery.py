@@ -12,6 +12,7 @@ from eha.detection.battery import (
     CaseSpec,
     battery_cases,
     commission_rig,
+    latch_case,
     report,
     run_case,
     simulate_case,
@@ -51,6 +52,10 @@ def test_battery_smallest_configuration():
     # every undecidable decision says why
     assert all(r for c in res for r in c.reason[~c.ready])
     assert "| four-pulse |" in tables(s)
+    # the latch closes once, 20 s of indication after the first detection, at the estimate's DoF
+    latch = s["faults"]["leak 7"]["latch"]["thesis"]
+    assert latch["latched"] == 1 and 20.0 <= latch["delay_median"] < 30.0 and abs(latch["ratio_median"]) < 0.25
+    assert "| leak 7 | track | 1 of 1 |" in tables(s)
 
 
 def test_decidable_fraction_is_counted_after_the_start_up_window():
@@ -63,6 +68,28 @@ def test_decidable_fraction_is_counted_after_the_start_up_window():
     c = summarise([r], startup_s=10.0)["classes"]["idle"]
     assert c["decisions"] == 21 and c["decidable"] == pytest.approx(16 / 21)
     assert c["decidable_with_startup"] == pytest.approx(16 / 40)
+
+
+def _leak_case(kind, t, dof, ready, onset=10.0):
+    detected = ready & (dof > 0)
+    return CaseResult(CaseSpec(0, "dig-and-dump", 0, kind, 7.0, onset, float(t[-1]) + 0.5, 0), 200.0, t, ready,
+                      detected, np.where(detected, "internal_leakage", "none"), dof * 9.0, np.full(t.size, 7e8), dof,
+                      np.where(ready, "", "closed chamber at charge pressure (make-up check valve)"))
+
+
+def test_the_battery_latch_follows_a_growing_leak_only_under_the_track_rule():
+    t = np.arange(200) * 0.5
+    dof = np.where(t >= 10.0, np.clip((t - 10.0) / 80.0, 0.0, 1.0) * 0.8, 0.0)  # 0 -> 0.8 over 80 s
+    ready = np.ones(t.size, bool)
+    ready[(t >= 20.0) & (t < 25.0)] = False  # 5 s the detector cannot see: not a break in the indication
+    case = _leak_case("growing", t, dof, ready)
+    t_thesis, dof_thesis = latch_case(case, 20.0, "thesis")
+    t_track, dof_track = latch_case(case, 20.0, "track")
+    assert t_thesis == t_track == pytest.approx(10.5 + 20.0)  # the first indication at 10.5 s, held 20 s
+    assert dof_thesis == pytest.approx(dof[t == 30.0][0])  # the thesis keeps what it latched
+    assert dof_track > 0.6  # the track rule followed the leak (0.8 at the end), one hold behind
+    healthy = _leak_case("growing", t, np.zeros(t.size), ready)
+    assert latch_case(healthy, 20.0, "track") == (pytest.approx(np.nan, nan_ok=True), 0.0)
 
 
 def test_the_reasons_of_the_undecidable_decisions_are_shares_of_the_class():

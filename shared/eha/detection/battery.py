@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from eha.control.arbiter import DofLatch
 from eha.control.fopid import FOPID
 from eha.control.gains import preset
 from eha.control.profiles import dig_and_dump
@@ -290,6 +291,55 @@ def _fmt(x, f="{:.1f}"):
     return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f.format(x)
 
 
+#: The latch rules the battery evaluates on its leak cases (``DofLatch(severity=...)``).
+LATCH_RULES = ("thesis", "track")
+
+
+def latch_case(r: CaseResult, hold_s: float = 20.0, severity: str = "thesis") -> tuple[float, float]:
+    """Feed a case's decisions to :class:`DofLatch` as the controller service does.
+
+    Each decision covers the time to the next one; a leak indication is a decided leak
+    decision, and an undecidable one is "cannot see". Returns ``(latch time, DoF_set at
+    the end of the case)``; ``(nan, 0)`` if it never latched.
+    """
+    latch = DofLatch(hold_s, severity=severity)
+    gaps = np.diff(r.t)
+    dts = np.append(gaps, gaps[-1] if gaps.size else 0.5)
+    latched_t = np.nan
+    for t, dt, dof, det, kind, ready in zip(r.t, dts, r.dof, r.detected, r.fault_type, r.ready):
+        st = latch.step(float(t), float(dt), float(dof), bool(det and kind == "internal_leakage"),
+                        decidable=bool(ready))
+        if st.latched and not np.isfinite(latched_t):
+            latched_t = float(t + dt)
+    return latched_t, latch.state.dof_set if latch.state.latched else 0.0
+
+
+def _latch_figures(rs: list[CaseResult], kind: str, window_s: float, hold_s: float = 20.0) -> dict:
+    """Per latch rule: cases latched, latch delay after onset, and DoF_set at the end of each case
+    against the DoF its leak estimate indicated (the consistency of issue 13's rule)."""
+    out = {}
+    for rule in LATCH_RULES:
+        delays, ratios = [], []
+        for r in rs:
+            latched_t, dof_set = latch_case(r, hold_s, rule)
+            if not np.isfinite(latched_t):
+                continue
+            delays.append(latched_t - r.spec.onset)
+            leak_on = r.detected & (r.fault_type == "internal_leakage")
+            # the estimate's DoF: over the fault window (a growing leak: over its last hold)
+            since = r.t[-1] - hold_s if kind == "growing" else r.spec.onset + window_s
+            est = r.dof[leak_on & (r.t >= since)]
+            if est.size and np.median(est) > 0:
+                ratios.append(dof_set / float(np.median(est)) - 1.0)
+        ratios_a = np.asarray(ratios)
+        out[rule] = {"latched": len(delays), "cases": len(rs),
+                     "delay_median": float(np.median(delays)) if delays else np.nan,
+                     "ratio_median": float(np.median(ratios_a)) if ratios else np.nan,
+                     "ratio_worst": float(ratios_a[np.argmax(np.abs(ratios_a))]) if ratios else np.nan,
+                     "within_25": float(np.mean(np.abs(ratios_a) <= 0.25)) if ratios else np.nan}
+    return out
+
+
 def summarise(results: list[CaseResult], window_s: float = 10.0, startup_s: float = 10.0) -> dict:
     """Figures of a battery: false alarms, detection per severity, decidability per class, estimates.
 
@@ -370,6 +420,8 @@ def summarise(results: list[CaseResult], window_s: float = 10.0, startup_s: floa
             "true_leak_at_detection_max": float(np.max(at_detect)) if at_detect else np.nan,
             "fractal_detected": frac_hits / frac_n if frac_n else np.nan,
         }
+        if kind != "beta":
+            out["faults"][f"{kind} {value:g}"]["latch"] = _latch_figures(rs, kind, window_s)
     return out
 
 
@@ -405,6 +457,18 @@ def tables(summary: dict) -> str:
             f"| {_fmt(f['first_median'])} / {_fmt(f['first_max'])} ({f['never']}){extra} "
             f"| {_fmt(100 * f['estimate_err_median'], '{:+.0f} %')} ({_fmt(100 * f['estimate_err_worst'], '{:+.0f} %')}) "
             f"| {f['misattributed']} | {_fmt(100 * f['fractal_detected'] if np.isfinite(f['fractal_detected']) else np.nan)} % |")
+    latches = {name: f["latch"] for name, f in summary["faults"].items() if "latch" in f}
+    if latches:
+        lines += ["", "DoF_set latch (20 s hold) over each leak case's decisions, as the controller service feeds it; "
+                  "DoF_set at the case's end against the DoF of its leak estimate (median over the fault window; "
+                  "a growing leak: over its last 20 s):", "",
+                  "| fault | rule | latched | latched after onset, median s | DoF_set / estimate's DoF − 1: median (worst) "
+                  "| within ±25 % |", "|---|---|---|---|---|---|"]
+        for name, by in latches.items():
+            for rule, x in by.items():
+                lines.append(f"| {name} | {rule} | {x['latched']} of {x['cases']} | {_fmt(x['delay_median'])} "
+                             f"| {_fmt(100 * x['ratio_median'], '{:+.0f} %')} ({_fmt(100 * x['ratio_worst'], '{:+.0f} %')}) "
+                             f"| {_fmt(100 * x['within_25'] if np.isfinite(x['within_25']) else np.nan)} % |")
     return "\n".join(lines)
 
 
