@@ -45,6 +45,7 @@ from eha.codec import encode
 from eha.keys import Keys
 from eha.messages import DenoisedSample, SensorSample
 from eha.processes import stop_processes
+from eha.service import publisher_options
 from eha.zenoh_config import ZenohSettings, hub_settings, to_zenoh_config
 
 
@@ -145,7 +146,9 @@ def measure(service: str, settings: list[str], plan: list[tuple[int, str, bytes]
         while service not in alive_services(session, keys, timeout=0.3):
             if procs[service].poll() is not None or time.monotonic() > deadline:
                 raise SystemExit(f"{service} did not come up; log in {logs}")
-        pubs = {attr: session.declare_publisher(getattr(keys, attr), express=True) for attr in attrs}
+        # the QoS the simulator publishes these streams with (sensor/raw and sensor/block lossless)
+        pubs = {attr: session.declare_publisher(getattr(keys, attr), **publisher_options(keys, getattr(keys, attr)))
+                for attr in attrs}
         warm = int(warmup_s * rate)
         c0 = w0 = None
         start = time.monotonic()
