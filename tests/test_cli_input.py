@@ -7,7 +7,16 @@ import pytest
 from typer.testing import CliRunner
 
 from eha.cli.main import app
-from eha.cli.up import _run_clock, format_summary, late_commands_line, latency_line, missed_periods_line
+from eha.cli.up import (
+    OWN_PROCESS,
+    _run_clock,
+    cpu_line,
+    cpu_snapshot,
+    format_summary,
+    late_commands_line,
+    latency_line,
+    missed_periods_line,
+)
 
 runner = CliRunner()
 
@@ -92,3 +101,28 @@ def test_periods_stepped_without_their_command_count_the_unanswered_samples_too(
     line = missed_periods_line({"armed_steps": 90000, "steps_without_command": 256, "late_commands": 24})
     assert "256 of 90000 (0.28 %)" in line
     assert missed_periods_line({}) is None
+
+
+def test_the_cpu_line_gives_each_processs_share_of_a_core_over_the_run():
+    before = {"simulator+controller": 10.0, "denoiser": 2.0, "gone": None, OWN_PROCESS: 1.0}
+    after = {"simulator+controller": 46.0, "denoiser": 11.0, "gone": 5.0, OWN_PROCESS: 8.2}
+    assert cpu_line(before, after, 90.0) == ("cpu (of one core)      simulator+controller 40.0 %, denoiser 10.0 %, "
+                                             f"{OWN_PROCESS} 8.0 %")
+    assert cpu_line({"x": None}, {"x": None}, 90.0) is None
+    assert cpu_line(before, after, 0.0) is None
+
+
+def test_a_cpu_snapshot_reads_a_running_child_and_this_process():
+    import subprocess
+    import sys
+    import time
+
+    child = subprocess.Popen([sys.executable, "-c", "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass\ntime.sleep(30)"])
+    try:
+        time.sleep(1.0)
+        shot = cpu_snapshot({"busy": child})
+        assert set(shot) == {"busy", OWN_PROCESS}
+        assert shot["busy"] is None or shot["busy"] >= 0.25  # None off Linux (no /proc)
+    finally:
+        child.kill()
+        child.wait()

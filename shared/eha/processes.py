@@ -96,3 +96,14 @@ def stop_processes(procs: Iterable[subprocess.Popen], timeout: float = 10.0) -> 
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds a process has used so far (Linux ``/proc``); None where unavailable."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            # the command name in parentheses may hold spaces; the fields after it are fixed
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None

@@ -44,7 +44,7 @@ from eha.client import alive_services
 from eha.codec import encode
 from eha.keys import Keys
 from eha.messages import ActuatorState, ControlStatus, FaultStatus, SensorSample
-from eha.processes import stop_processes
+from eha.processes import cpu_seconds, stop_processes
 from eha.zenoh_config import ZenohSettings, hub_settings, to_zenoh_config
 
 CHROMIUM = "/usr/bin/chromium"
@@ -56,12 +56,6 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as fh:
-        fields = fh.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class SyntheticRig:

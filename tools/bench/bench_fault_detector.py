@@ -44,15 +44,9 @@ from eha.blocks import BlockBuilder
 from eha.codec import encode
 from eha.keys import Keys
 from eha.messages import DenoisedSample, SensorSample
-from eha.processes import stop_processes
+from eha.processes import cpu_seconds, stop_processes
 from eha.service import publisher_options
 from eha.zenoh_config import ZenohSettings, hub_settings, to_zenoh_config
-
-
-def cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as fh:
-        fields = fh.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 #: The baseline process: one FIFO channel on the key, drained every period, every payload unpacked.

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import math
+import os
 import re
 import shutil
 import signal
@@ -20,7 +21,7 @@ from typing import TYPE_CHECKING
 import typer
 
 from eha.cli.common import fail, target
-from eha.processes import spawn, stop_processes
+from eha.processes import cpu_seconds, spawn, stop_processes
 
 if TYPE_CHECKING:
     from eha.messages import ControlStatus
@@ -409,6 +410,28 @@ def latency_line(counters: dict[str, int]) -> str | None:
             f"p99.9 {counters['latency_p999_us']} us (wall clock, {counters['latency_n']} commands)")
 
 
+#: What ``eha up``'s own process runs besides its status loop (its CPU share's name in the summary).
+OWN_PROCESS = "eha up + hub"
+
+
+def cpu_snapshot(procs: dict[str, subprocess.Popen]) -> dict[str, float | None]:
+    """CPU seconds so far of each service process and of this one (:data:`OWN_PROCESS`)."""
+    shot = {name: cpu_seconds(p.pid) for name, p in procs.items()}
+    shot[OWN_PROCESS] = cpu_seconds(os.getpid())
+    return shot
+
+
+def cpu_line(before: dict[str, float | None], after: dict[str, float | None], wall_s: float) -> str | None:
+    """Each process's share of a core over the run, e.g. ``denoiser 10.1 %``; None without /proc."""
+    if not wall_s > 0:
+        return None
+    shares = [f"{name} {100.0 * (after[name] - b) / wall_s:.1f} %" for name, b in before.items()
+              if b is not None and after.get(name) is not None]
+    if not shares:
+        return None
+    return f"{'cpu (of one core)':22s} " + ", ".join(shares)
+
+
 def _run_clock(message: str, t0: float) -> tuple[float | None, str]:
     """Take the simulator's ``at t=X s`` out of an acknowledgement: (X on the run's clock, the rest)."""
     found = re.search(r" at t=([-+0-9.eE]+) s", message)
@@ -607,6 +630,7 @@ def up(
     interrupted = False
     security_line = ""
     run_wall_s: float | None = None
+    cpu_run: str | None = None
     recorder: RecorderWatch | None = None
     previous_handlers = _stop_on_sigterm()
     try:
@@ -653,7 +677,7 @@ def up(
         recorder = RecorderWatch(hub, tgt.keys) if "recorder" in names else None
         last_print = 0.0
         tty = sys.stdout.isatty()
-        run_wall_start = time.monotonic()
+        run_wall_start, cpu_start = time.monotonic(), cpu_snapshot(procs)
         while not trace.done.is_set():
             time.sleep(0.05)
             drain()
@@ -680,6 +704,7 @@ def up(
             if dead:
                 fail(f"\n{', '.join(dead)} exited; see {log_dir}")
         run_wall_s = time.monotonic() - run_wall_start
+        cpu_run = cpu_line(cpu_start, cpu_snapshot(procs), run_wall_s)
         sub.undeclare()
     except KeyboardInterrupt:
         interrupted = True
@@ -756,6 +781,8 @@ def up(
         # Paced timing stretches simulated time on a busy machine instead of stepping without a command.
         typer.echo(f"  wall time              {run_wall_s:.2f} s for {summary['duration_s']:.2f} s simulated "
                    f"(real-time factor {summary['duration_s'] / run_wall_s:.2f})")
+    if cpu_run:
+        typer.echo(f"  {cpu_run}")
     typer.echo(f"  logs in {log_dir}")
     if trace.note or not math.isfinite(summary.get("rmse_m_s", math.nan)):
         raise typer.Exit(1)
