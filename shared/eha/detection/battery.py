@@ -298,17 +298,17 @@ LATCH_RULES = ("thesis", "track")
 def latch_case(r: CaseResult, hold_s: float = 20.0, severity: str = "thesis") -> tuple[float, float]:
     """Feed a case's decisions to :class:`DofLatch` as the controller service does.
 
-    Each decision covers the time to the next one; a leak indication is a decided leak
-    decision, and an undecidable one is "cannot see". Returns ``(latch time, DoF_set at
-    the end of the case)``; ``(nan, 0)`` if it never latched.
+    Each decision covers the time to the next one and is given as the fault detector's status
+    gives it (its DoF, detected, decidable): only a leak has a DoF above 0, so only a leak
+    indicates, and an undecidable decision is "cannot see". Returns ``(latch time, DoF_set
+    at the end of the case)``; ``(nan, 0)`` if it never latched.
     """
     latch = DofLatch(hold_s, severity=severity)
     gaps = np.diff(r.t)
     dts = np.append(gaps, gaps[-1] if gaps.size else 0.5)
     latched_t = np.nan
-    for t, dt, dof, det, kind, ready in zip(r.t, dts, r.dof, r.detected, r.fault_type, r.ready):
-        st = latch.step(float(t), float(dt), float(dof), bool(det and kind == "internal_leakage"),
-                        decidable=bool(ready))
+    for t, dt, dof, det, ready in zip(r.t, dts, r.dof, r.detected, r.ready):
+        st = latch.step(float(t), float(dt), float(dof), bool(det), decidable=bool(ready))
         if st.latched and not np.isfinite(latched_t):
             latched_t = float(t + dt)
     return latched_t, latch.state.dof_set if latch.state.latched else 0.0
