@@ -115,14 +115,17 @@ def test_the_cpu_line_gives_each_processs_share_of_a_core_over_the_run():
 def test_a_cpu_snapshot_reads_a_running_child_and_this_process():
     import subprocess
     import sys
-    import time
 
-    child = subprocess.Popen([sys.executable, "-c", "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass\ntime.sleep(30)"])
+    # the child says when it has spent 0.3 s of CPU (however long a loaded machine takes), then idles
+    spin = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass\nprint('spun', flush=True)\n" \
+           "time.sleep(30)"
+    child = subprocess.Popen([sys.executable, "-c", spin], stdout=subprocess.PIPE, text=True)
     try:
-        time.sleep(1.0)
+        assert child.stdout.readline().strip() == "spun"
         shot = cpu_snapshot({"busy": child})
         assert set(shot) == {"busy", OWN_PROCESS}
         assert shot["busy"] is None or shot["busy"] >= 0.25  # None off Linux (no /proc)
     finally:
         child.kill()
         child.wait()
+        child.stdout.close()
