@@ -15,7 +15,7 @@ balance commissioned on the rig as the battery does (``commission_rig``): a plan
 the controllers were not tuned on and a detector that learned the rig itself.
 
 Usage: python tools/validate_ftc_live.py [--loads 163 367] [--seeds 0 1] (about 30 s)
-       python tools/validate_ftc_live.py --truth-rigs 10 --seeds 0 (about 2 min)
+       python tools/validate_ftc_live.py --truth-rigs 10 --seeds 0 1 (about 1 min)
 """
 
 from __future__ import annotations
