@@ -197,7 +197,7 @@ def test_latch_track_intermittent_latches_the_median_of_the_hold():
     assert ends["track"] == {0.55}  # the median of the hold, whatever the phase
 
 
-def test_latch_track_follows_a_growing_fault_and_never_falls():
+def test_latch_track_follows_a_growing_fault_monotonically():
     latch = DofLatch(hold_s=20.0, severity="track")
     t = 0.0
     sets = []
@@ -214,6 +214,44 @@ def test_latch_track_follows_a_growing_fault_and_never_falls():
     assert st.dof_set == sets[-1]
     latch.maintenance_done()
     assert latch.state.dof_set == 0.0 and not latch.state.latched
+
+
+def _hold(latch, dof, seconds, dt=0.5):
+    for _ in range(int(round(seconds / dt))):
+        st = latch.step(0.0, dt, dof, True)
+    return st
+
+
+def test_latch_track_settles_on_the_median_of_the_episode_not_on_its_highest_hold():
+    # Hold medians that jump about, as an intermittent leak's do: only a hold more than
+    # 25 % above the episode's median restarts the episode; the others join it.
+    latch = DofLatch(hold_s=20.0, severity="track")
+    sets = [_hold(latch, d, 20.0).dof_set for d in (0.2, 0.6, 0.3, 0.5)]
+    # 0.2 latched; 0.6 > 1.25 x 0.2 restarts; {0.6, 0.3} -> 0.45; 0.5 < 1.25 x 0.45 joins: {0.6, 0.3, 0.5} -> 0.5
+    assert sets == pytest.approx([0.2, 0.6, 0.45, 0.5])
+
+
+def test_latch_track_counts_indications_cut_short_by_their_share_of_the_episode():
+    latch = DofLatch(hold_s=20.0, severity="track")
+    assert _hold(latch, 0.4, 20.0).dof_set == pytest.approx(0.4)
+    _hold(latch, 0.05, 0.5)  # one low reading, then a healthy decision
+    assert latch.step(0.0, 0.5, 0.0, False).dof_set == pytest.approx(0.4)  # {0.4: 20 s, 0.05: 0.5 s}
+    sets = []
+    for _ in range(2):  # 10 s of 0.2 twice, each ended by a healthy decision
+        _hold(latch, 0.2, 10.0)
+        sets.append(latch.step(0.0, 0.5, 0.0, False).dof_set)
+    # {0.05: 0.5 s, 0.2: 10 s, 0.4: 20 s}: 0.4 still holds more than half the time;
+    # {0.05: 0.5 s, 0.2: 20 s, 0.4: 20 s}: now 0.2 and below do
+    assert latch.state.latched and sets == pytest.approx([0.4, 0.2])
+
+
+def test_latch_track_episode_memory_is_bounded():
+    rng = np.random.default_rng(3)
+    latch = DofLatch(hold_s=1.0, severity="track")
+    for d in rng.uniform(0.01, 1.0, 50_000):  # a day's worth of distinct DoF values
+        latch.step(0.0, 0.5, float(d), True)
+    assert latch.state.latched and 0.01 <= latch.state.dof_set <= 1.0
+    assert len(latch._episode) <= 10 ** DofLatch.EPISODE_DECIMALS + 1
 
 
 def test_latch_thesis_mode_unchanged():

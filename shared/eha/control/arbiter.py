@@ -229,12 +229,18 @@ class DofLatch:
         the severity rule of issue 13: the latched DoF is the *median* DoF
         of the hold (so an intermittent fault latches what it indicated
         over the hold, not the phase it happened to be in at its end), and
-        the detector stays active: an indication whose median over a further
-        continuous ``hold_s`` exceeds ``dof_set`` by more than ``raise_by``
-        raises ``dof_set`` to it (a growing fault is followed, with the
-        latch's own delay).  ``dof_set`` never falls before maintenance: a
-        fault does not heal, and the fault-tolerant controller must not be
-        withdrawn on a transient low reading.
+        the detector stays active.  From then on ``dof_set`` is the time
+        median of the fault's *episode*: every indicated, decided DoF since
+        the latch or since the fault last grew.  A further continuous hold
+        whose median exceeds the episode's by more than ``raise_by`` means
+        the fault grew: the episode restarts from that hold (a growing fault
+        is followed with the latch's own delay).  Any other indication, a
+        complete hold or one cut short by a healthy decision, joins the
+        episode, so ``dof_set`` settles on the median of what the fault
+        indicated rather than on its highest hold (an intermittent fault),
+        and a low reading moves it only by its share of the episode's time.
+        The episode keeps seconds per DoF rounded to ``EPISODE_DECIMALS``,
+        so its memory is bounded however long the fault runs.
 
     A call ``step(t, dt, ...)`` reports the indication over ``[t, t + dt)``,
     so indications at ``t = 0, dt, ..., hold_s - dt`` latch on the last of
@@ -246,12 +252,15 @@ class DofLatch:
         Required continuous indication in seconds (thesis: 20 s).
     severity : {"thesis", "track"}
     raise_by : float
-        ``"track"``: relative excess over ``dof_set`` that raises it.
+        ``"track"``: relative excess of a hold's median over the episode's
+        that restarts the episode.
     """
 
     #: Absolute tolerance in seconds on the accumulated hold time, so that
     #: ``hold_s / dt`` samples latch despite float rounding of ``sum(dt)``.
     TIME_TOL = 1e-9
+    #: Decimals of DoF the ``"track"`` episode keeps: at most 10 001 levels for DoF in [0, 1].
+    EPISODE_DECIMALS = 4
 
     def __init__(self, hold_s: float = 20.0, severity: str = "thesis", raise_by: float = 0.25) -> None:
         if not (np.isfinite(hold_s) and hold_s > 0):
@@ -293,20 +302,33 @@ class DofLatch:
                 else:
                     runs.append([float(dof), dt])
             if self._held >= self.hold_s - self.TIME_TOL:
-                level = time_median(self._hold_runs, self.TIME_TOL) if track else float(dof)
-                if not self._latched:
+                if not track:
                     self._latched = True
-                    self._dof_set = level
-                elif level > self._dof_set * (1.0 + self.raise_by):
-                    self._dof_set = level
-                if track:  # the next hold starts afresh
-                    self._held = 0.0
+                    self._dof_set = float(dof)
+                else:
+                    if self._latched and time_median(self._hold_runs, self.TIME_TOL) > (
+                            1.0 + self.raise_by) * self._episode_median():
+                        self._episode = {}  # the fault grew: its new level starts a new episode
+                    self._latched = True
+                    self._join_episode()
+                    self._held = 0.0  # the next hold starts afresh
                     self._hold_runs = []
         else:
+            if self._latched and self._hold_runs:  # an indication cut short still tells the level
+                self._join_episode()
             self._held = 0.0
             self._unseen = 0.0
             self._hold_runs = []
         return self.state
+
+    def _episode_median(self) -> float:
+        return time_median([[level, w] for level, w in self._episode.items()], self.TIME_TOL)
+
+    def _join_episode(self) -> None:
+        for dof, w in self._hold_runs:
+            level = round(dof, self.EPISODE_DECIMALS)
+            self._episode[level] = self._episode.get(level, 0.0) + w
+        self._dof_set = self._episode_median()
 
     @property
     def state(self) -> LatchState:
@@ -320,3 +342,4 @@ class DofLatch:
         self._held = 0.0
         self._unseen = 0.0
         self._hold_runs: list[list[float]] = []  # [DoF, seconds] of the hold so far, run-length coded
+        self._episode: dict[float, float] = {}  # "track": seconds per DoF level since the latch or the fault grew

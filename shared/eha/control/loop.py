@@ -140,8 +140,8 @@ class LoopSettings(BaseModel):
     latch_hold_s: float = Field(default=20.0, gt=0, description="continuous indication before DoF_set latches [s]")
     latch_severity: Literal["thesis", "track"] = Field(
         default="thesis", description="thesis: latch the DoF that completes the hold, then the detector sleeps "
-        "(section 5.4.2); track: latch the hold's median DoF and raise it while the fault grows "
-        "(eha.control.arbiter.DofLatch)")
+        "(section 5.4.2); track: latch the hold's median DoF, then follow the median of the fault's episode, "
+        "restarted when a hold's median shows the fault grew (eha.control.arbiter.DofLatch)")
     ftc_tracking: bool = Field(default=True, description="both FOPIDs track the blended output (bumpless latch)")
 
 

@@ -141,8 +141,8 @@ class DetectionSpec(BaseModel):
     chunk: int = Field(512, ge=16, le=65536, description="samples per loop chunk")
     hold_s: float = Field(20.0, gt=0.0, description="DoF_set latch hold")
     latch_severity: Literal["thesis", "track"] = Field(
-        "thesis", description="thesis: latch the DoF at the end of the hold; track: the hold's median, raised "
-        "while the fault grows (eha.control.arbiter.DofLatch)")
+        "thesis", description="thesis: latch the DoF at the end of the hold; track: the hold's median, then "
+        "the median of the fault's episode, restarted when the fault grows (eha.control.arbiter.DofLatch)")
 
 
 class ScenarioSpec(BaseModel):

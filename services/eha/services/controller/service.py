@@ -86,7 +86,7 @@ class ControllerService(Service):
     counter_names = ("runs", "source_restarts", "restarts_held", "sequence_gaps", "position_rebased",
                      "implausible_samples", "held_outputs", "rejected_unanswered", "actuator_state_foreign_source",
                      "runs_ended_by_guard_trip", "runs_ended_by_outside_disarm", "runs_ended_by_actuator_restart",
-                     "dof_latched", "dof_set_raised", "fault_status_unusable", "trial_reverts")
+                     "dof_latched", "dof_set_raised", "dof_set_lowered", "fault_status_unusable", "trial_reverts")
 
     def __init__(self, settings: ControllerSettings, session) -> None:
         super().__init__(settings, session)
@@ -318,7 +318,7 @@ class ControllerService(Service):
             if self.hops is not None:
                 self.hops.mark("computed", msg.seq)
             latched_now = out.latched and not self._was_latched
-            raised = out.latched and not latched_now and out.dof_set > self._dof_set
+            moved = out.dof_set - self._dof_set if out.latched and not latched_now else 0.0
             self._was_latched = out.latched
             self._dof_set = out.dof_set
             epoch = self._run_epoch
@@ -354,8 +354,10 @@ class ControllerService(Service):
             # the severity (latch_severity = "track") needs the detector's indications.
             if loop.latch.state.detector_dormant:
                 self._detector_request("dormant")
-        if raised:
+        if moved > 0.0:
             self.count("dof_set_raised")
+        elif moved < 0.0:
+            self.count("dof_set_lowered")
 
     def _fault_state_note(self, t: float) -> str:
         """A note when a detector that reported before is now dead or silent (caller holds the lock)."""
