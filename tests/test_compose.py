@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from eha.cli.up import UP_SERVICES, process_groups
+from eha.cli.up import OBSERVER_NICE, UP_SERVICES, process_groups, process_overrides
 from eha.compose import main, parse_names, service_classes
 from eha.service import _one_process_settings
 from eha.settings import ServiceSettings, known_services
@@ -25,6 +25,16 @@ def test_layouts_split_the_up_services_into_processes():
     assert process_groups(names, "all") == [names]
     # A layout naming a service that is not started composes nothing of it.
     assert process_groups(["simulator", "recorder"], "fast-loop") == [["simulator"], ["recorder"]]
+
+
+def test_only_processes_off_the_loop_path_run_nicer():
+    nicer = ["--set", f"nice={OBSERVER_NICE}"]
+    fast = process_groups(list(UP_SERVICES), "fast-loop")
+    assert [process_overrides(g) for g in fast] == [[]] + [nicer] * (len(fast) - 1)
+    assert [process_overrides(g) for g in process_groups(list(UP_SERVICES), "none")] == [
+        [] if n in ("simulator", "controller") else nicer for n in UP_SERVICES]
+    assert process_overrides(list(UP_SERVICES)) == []  # --compose all: the loop is in it
+    assert process_overrides(["io-bridge"]) == []
 
 
 def test_names_are_joined_by_plus_once_each():
@@ -48,3 +58,5 @@ def test_process_settings_must_agree():
         _one_process_settings([(cls, a), (cls, b)])
     with pytest.raises(ValueError, match="cpu_affinity"):
         _one_process_settings([(cls, a), (cls, a.model_copy(update={"cpu_affinity": [0]}))])
+    with pytest.raises(ValueError, match="nice"):
+        _one_process_settings([(cls, a), (cls, a.model_copy(update={"nice": 10}))])

@@ -117,6 +117,20 @@ def test_cpu_affinity_is_applied_to_the_process():
     assert out.strip() == f"[{cpu}]"
 
 
+def test_nice_is_added_to_the_process_and_validated():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os; from eha.settings import ServiceSettings; from eha.service import apply_scheduling; "
+            "apply_scheduling(ServiceSettings(nice=3)); print(os.nice(0))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert int(out) == min(os.nice(0) + 3, 19)
+    for bad in (-1, 20):  # lowering niceness needs privilege; 19 is the POSIX ceiling
+        with pytest.raises(ValueError):
+            ServiceSettings(nice=bad)
+
+
 def test_scoped_overrides_apply_to_the_named_service_only():
     from eha.services.simulator.service import SimulatorSettings
 

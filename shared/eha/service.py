@@ -474,7 +474,7 @@ def configure_logging(level: str) -> None:
 
 
 def apply_scheduling(settings: ServiceSettings) -> None:
-    """Apply CPU affinity and real-time priority before any thread exists, so all inherit them.
+    """Apply CPU affinity, niceness and real-time priority before any thread exists, so all inherit them.
 
     A loop service on a busy machine (or a Raspberry Pi running a desktop) keeps
     its deadlines only if the scheduler lets it run when its sample arrives. If
@@ -487,6 +487,11 @@ def apply_scheduling(settings: ServiceSettings) -> None:
             os.sched_setaffinity(0, set(settings.cpu_affinity))
         except (OSError, AttributeError) as exc:
             log.warning("cannot set CPU affinity %s: %s", settings.cpu_affinity, exc)
+    if settings.nice:
+        try:
+            os.nice(settings.nice)
+        except (OSError, AttributeError) as exc:
+            log.warning("cannot add niceness %d: %s", settings.nice, exc)
     if settings.realtime_priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.realtime_priority))
@@ -573,7 +578,7 @@ def _one_process_settings(specs: list[tuple[type[Service], ServiceSettings]]) ->
     """The settings that belong to the process rather than a service must agree across its services."""
     first = specs[0][1]
     for cls, settings in specs[1:]:
-        for name in ("zenoh", "realtime_priority", "cpu_affinity", "intra_process"):
+        for name in ("zenoh", "realtime_priority", "cpu_affinity", "nice", "intra_process"):
             if getattr(settings, name) != getattr(first, name):
                 raise ValueError(f"{name} of {cls.name} differs from that of {specs[0][0].name}: "
                                  "services in one process share one session and one scheduling")

@@ -39,6 +39,8 @@ class ServiceSettings(BaseSettings):
         description="SCHED_FIFO priority for the whole process (Linux; needs root or CAP_SYS_NICE)",
     )
     cpu_affinity: list[int] | None = Field(default=None, description="CPUs this process may run on")
+    nice: int = Field(default=0, ge=0, le=19, description="niceness added to the process (POSIX; needs no "
+                      "privilege): an observer at 10 leaves a shared core to the loop when both want it")
     intra_process: bool = Field(
         default=True, description="services composed in one process hand each other messages as objects "
         "(eha.intraprocess); false: through Zenoh within the session")

@@ -42,6 +42,11 @@ SERVICE_MODULES = {
 DEFAULT_COMPOSE = "fast-loop"
 #: What `eha up` starts by default, in start order (the tuner is started on demand).
 UP_SERVICES = ("simulator", "denoiser", "fault-detector", "controller", "recorder")
+#: Services on the 1 kHz loop's path: a process holding one of them keeps the default niceness.
+LOOP_SERVICES = ("simulator", "controller", "io-bridge")
+#: Niceness of `eha up`'s other processes. On a machine with fewer free cores than processes the
+#: scheduler then runs the loop first when both wake (docs/architecture.md, "Observers at nice 10").
+OBSERVER_NICE = 10
 
 
 def _exists(module: str) -> bool:
@@ -522,6 +527,11 @@ def process_groups(names: list[str], compose: str) -> list[list[str]]:
     return groups + [[n] for n in names if len(together) <= 1 or n not in together]
 
 
+def process_overrides(group: list[str]) -> list[str]:
+    """The ``--set`` arguments of one `eha up` process: an observer-only process runs at :data:`OBSERVER_NICE`."""
+    return [] if any(n in LOOP_SERVICES for n in group) else ["--set", f"nice={OBSERVER_NICE}"]
+
+
 def up(
     ctx: typer.Context,
     profile: str = typer.Option("dig-and-dump*5", help="reference profile (NAME or NAME*REPEATS) or a CSV path"),
@@ -637,7 +647,7 @@ def up(
         # A secure session authenticates as one role: under --secure every service has its own process.
         groups = process_groups(names, "none" if secure_dir else compose)
         for group in groups:
-            own = service_overrides(secure_dir, "local", group[0]) if secure_dir else []
+            own = (service_overrides(secure_dir, "local", group[0]) if secure_dir else []) + process_overrides(group)
             procs["+".join(group)] = _spawn(group, common + own, log_dir)
         typer.echo(f"starting {', '.join('+'.join(g) for g in groups)} (logs in {log_dir}) ...")
         deadline = time.monotonic() + start_timeout
