@@ -64,7 +64,8 @@ class DenoiserSettings(ServiceSettings, FeedSettings):
     queue_size: int = Field(default=8192, ge=16, description="messages (blocks, or samples) Zenoh buffers "
                             "for the worker")
     # 4 ms, not 20 ms: the longer wait costs less CPU, but its bursts of work beside the loop made
-    # the real-time loop late more often (docs/services.md, "Cost at 1 kHz").
+    # the real-time loop late more often, also with the observers at nice 10 (docs/services.md,
+    # "Cost at 1 kHz").
     batch_wait_s: float = Field(default=0.004, gt=0, le=0.1,
                                 description="the worker wakes this often and processes what has arrived [s]")
     log_interval_s: float = Field(default=5.0, gt=0, description="least time between two gap log lines")
