@@ -125,12 +125,6 @@ def templates(sim, n: int):
     return out
 
 
-def process_cpu(pid: int) -> float:
-    """User + system CPU seconds of a live process so far (Linux /proc)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def recorder_counts(session, keys, instances) -> dict[str, dict[str, int]]:
     from eha.client import service_status
 
@@ -151,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     from eha.keys import Keys
     from eha.messages import STREAMS
     from eha.plant import PlantParams
+    from eha.processes import cpu_seconds
     from eha.recording import load_stream
     from eha.recording_mcap import read_mcap
     from eha.recordings import manifest_of
@@ -183,7 +178,9 @@ def main(argv: list[str] | None = None) -> int:
             if time.monotonic() > deadline or any(p.poll() is not None for p in procs.values()):
                 raise RuntimeError("the recorders did not start")
             time.sleep(0.2)
-        startup = {fmt: process_cpu(proc.pid) for fmt, proc in procs.items()}  # imports etc.: not recording
+        startup = {fmt: cpu_seconds(proc.pid) for fmt, proc in procs.items()}  # imports etc.: not recording
+        if None in startup.values():
+            raise RuntimeError("the recorders' CPU time needs Linux /proc")
         pubs = {name: session.declare_publisher(getattr(keys, name), congestion_control=zenoh.CongestionControl.BLOCK)
                 for name in streams}
         sent = 0
