@@ -63,10 +63,11 @@ class DenoiserSettings(ServiceSettings, FeedSettings):
     limits: SampleLimits = Field(default_factory=SampleLimits)
     queue_size: int = Field(default=8192, ge=16, description="messages (blocks, or samples) Zenoh buffers "
                             "for the worker")
-    # 4 ms, not 20 ms: the longer wait costs less CPU, but its bursts of work beside the loop made
-    # the real-time loop late more often, also with the observers at nice 10 (docs/services.md,
-    # "Cost at 1 kHz").
-    batch_wait_s: float = Field(default=0.004, gt=0, le=0.1,
+    # 20 ms: two blocks per wake-up; each wake-up's work costs ~4x as much as the same work back to
+    # back (cold caches), so fewer wake-ups save 2-4 points of a core. The realtime loop beside it
+    # was no later than with 4 ms beyond the runs' scatter, over 17 interleaved pairs, composed or
+    # not (docs/services.md, "Cost at 1 kHz").
+    batch_wait_s: float = Field(default=0.02, gt=0, le=0.1,
                                 description="the worker wakes this often and processes what has arrived [s]")
     log_interval_s: float = Field(default=5.0, gt=0, description="least time between two gap log lines")
 
