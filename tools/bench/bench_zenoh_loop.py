@@ -26,8 +26,10 @@ answered because a newer one superseded it);
 the tracking RMSE against the same loop in-process (:func:`eha.sim.run_closed_loop`,
 same kernels, rate, seed and estimator window).
 
-``--pin CPU`` pins the service processes to one core; ``--rt PRIO`` runs them
-with that SCHED_FIFO priority (root), as a rig would run its loop processes.
+``--pin CPU`` pins the service processes to one core, and the yardstick is then
+measured twice: as above, and with both ping-pong processes pinned to that core
+too (the placement the loop has); ``--rt PRIO`` runs them with that SCHED_FIFO
+priority (root), as a rig would run its loop processes.
 """
 
 from __future__ import annotations
@@ -116,9 +118,11 @@ def ping(endpoint: str, prefix: str, rate: float, count: int, in_session: bool =
     print(json.dumps(rtt))
 
 
-def ping_pong(endpoint: str, rate: float, count: int, in_session: bool = False) -> np.ndarray:
-    prefix = f"pingpong{os.getpid()}{'s' if in_session else ''}"
-    me = [sys.executable, __file__]
+def ping_pong(endpoint: str, rate: float, count: int, in_session: bool = False,
+              cpu: int | None = None) -> np.ndarray:
+    """Round trips [µs] of :func:`ping` against :func:`pong` (``cpu``: both processes pinned to that core)."""
+    prefix = f"pingpong{os.getpid()}{'s' if in_session else ''}{'' if cpu is None else f'c{cpu}'}"
+    me = [sys.executable, __file__] if cpu is None else [sys.executable, __file__, "--cpu", str(cpu)]
     ping_args = [*me, "--role", "ping", "--endpoint", endpoint, "--prefix", prefix, "--rate", str(rate),
                  "--count", str(count)]
     if in_session:
@@ -218,7 +222,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, help=argparse.SUPPRESS)
     parser.add_argument("--count", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--in-session", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--cpu", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.cpu is not None:  # before the Zenoh session starts its threads, which inherit it
+        os.sched_setaffinity(0, {args.cpu})
     if args.role == "pong":
         pong(args.endpoint, args.prefix)
         return 0
@@ -251,6 +258,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"n={rtt.size}: round trip p50 {rtt_q[0]:.0f} / p99 {rtt_q[1]:.0f} / p99.9 {rtt_q[2]:.0f} µs")
             print(f"   the same ping-pong inside one session (a composed process): p50 {local_q[0]:.0f} / "
                   f"p99 {local_q[1]:.0f} / p99.9 {local_q[2]:.0f} µs (p50 ratio {local_q[0] / rtt_q[0]:.2f})")
+            if args.pin is not None:
+                # The loop's placement: a wake-up on the same core is a context switch, across
+                # cores of a virtual machine an interrupt to another vCPU, often idle.
+                rtt = ping_pong(endpoint, rate, args.pings, cpu=args.pin)
+                pinned_q = [float(np.quantile(rtt, q)) for q in QUANTILES]
+                print(f"   the two-process ping-pong with both processes on CPU {args.pin} (the loop's placement, "
+                      f"the yardstick of the ratios below): p50 {pinned_q[0]:.0f} / p99 {pinned_q[1]:.0f} / "
+                      f"p99.9 {pinned_q[2]:.0f} µs (p50 ratio {pinned_q[0] / rtt_q[0]:.2f})")
+                rtt_q = pinned_q
             for compose in args.compose:
                 with tempfile.TemporaryDirectory(prefix="eha-hops-") as tmp:
                     z = run_loop(hub, endpoint, rig, compose, rate, args.profile, window, args.seed, args.pin,
