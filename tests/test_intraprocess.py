@@ -148,3 +148,32 @@ def test_the_bus_detaches_and_the_inbox_drops_the_oldest():
         inbox.put(m, 0)
     assert [m for m, _ in inbox.take(0.0)] == ["b", "c"] and drops == [1]
     assert inbox.take(0.0) == []
+
+
+def test_yield_after_loop_message_yields_once_after_each_loop_put_and_never_before_it(monkeypatch):
+    session = FakeSession()
+    events: list[str] = []
+    monkeypatch.setattr("eha.service.os.sched_yield", lambda: events.append("yield"))
+    real_put = session.declare_publisher
+
+    def declare_publisher(key, **options):
+        pub = real_put(key, **options)
+        put = pub.put
+        pub.put = lambda payload: (events.append(key), put(payload))
+        return pub
+
+    session.declare_publisher = declare_publisher
+    talker = Talker(ServiceSettings(yield_after_loop_message=True), session)
+    command = ActuatorCommand(source="controller", seq=1, t=0.001, u=1.0, sol_y=False, sol_z=False, reply_to=1,
+                              nonce="n")
+    raw, other, cmd = talker.keys.sensor_raw, talker.keys.sensor_block, talker.keys.actuator_command
+    talker.publish(raw, sample(1))
+    talker.publish(other, sample(1))  # not a loop message: no yield
+    talker.publish(cmd, command)
+    assert events == [raw, "yield", other, cmd, "yield"]
+
+    events.clear()
+    quiet = Talker(ServiceSettings(), session)  # the default: no yield
+    quiet.publish(quiet.keys.sensor_raw, sample(2))
+    quiet.publish(quiet.keys.actuator_command, command)
+    assert events == [raw, cmd]

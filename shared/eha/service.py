@@ -114,6 +114,8 @@ class Service:
         self.hops = HopTrace(self.loop_hops) if settings.hop_trace_dir and self.loop_hops else None
         #: The bus of the process when composed with other services (set by ServiceHost before start).
         self.local_bus: LocalBus | None = None
+        self._yield_after = (frozenset((self.keys.sensor_raw, self.keys.actuator_command))
+                             if settings.yield_after_loop_message and hasattr(os, "sched_yield") else frozenset())
 
     # -- plumbing ------------------------------------------------------------
     def count(self, event: str, n: int = 1) -> None:
@@ -319,6 +321,10 @@ class Service:
         if pub is None:
             pub = self._publishers[key] = self.session.declare_publisher(key, **publisher_options(self.keys, key))
         pub.put(encode(message))
+        if key in self._yield_after:
+            # On one core the peer's receiving thread, just woken, otherwise waits for this
+            # thread's next work (the controller's status, the simulator's block and truth).
+            os.sched_yield()
 
     def publish_blocks(self, blocks: Iterable[Message | None]) -> None:
         """Put the blocks an actuator side's :class:`eha.blocks.BlockBuilder` completed on ``sensor/block``

@@ -41,6 +41,11 @@ class ServiceSettings(BaseSettings):
     cpu_affinity: list[int] | None = Field(default=None, description="CPUs this process may run on")
     nice: int = Field(default=0, ge=0, le=19, description="niceness added to the process (POSIX; needs no "
                       "privilege): an observer at 10 leaves a shared core to the loop when both want it")
+    yield_after_loop_message: bool = Field(
+        default=False, description="after putting a loop message (sensor/raw, actuator/command) on Zenoh, give "
+        "up the CPU once (sched_yield): for loop services in separate processes pinned to one core, whose peer "
+        "then takes the message before this process's next work (docs/architecture.md, 'Separate processes on "
+        "one core')")
     intra_process: bool = Field(
         default=True, description="services composed in one process hand each other messages as objects "
         "(eha.intraprocess); false: through Zenoh within the session")

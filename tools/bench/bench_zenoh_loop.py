@@ -2,6 +2,7 @@
 
     python tools/bench/bench_zenoh_loop.py [--rates 1000] [--profile dig-and-dump]
                                            [--compose none fast-loop] [--pin 0] [--rt PRIO]
+                                           [--yield-after-loop-message]
 
 In one run, on the same machine load:
 
@@ -26,6 +27,8 @@ answered because a newer one superseded it);
 the tracking RMSE against the same loop in-process (:func:`eha.sim.run_closed_loop`,
 same kernels, rate, seed and estimator window).
 
+``--yield-after-loop-message`` turns that service setting on (a peer on the same
+core takes the loop's message before the sender's next work).
 ``--pin CPU`` pins the service processes to one core, and the yardstick is then
 measured twice: as above, and with both ping-pong processes pinned to that core
 too (the placement the loop has); ``--rt PRIO`` runs them with that SCHED_FIFO
@@ -140,7 +143,7 @@ def ping_pong(endpoint: str, rate: float, count: int, in_session: bool = False,
 
 
 def run_loop(hub, endpoint: str, rig: str, compose: str, rate: float, profile: str, window: int, seed: int,
-             pin: int | None, rt: int | None, trace_dir: Path) -> dict:
+             pin: int | None, rt: int | None, trace_dir: Path, yield_after: bool = False) -> dict:
     from eha.client import alive_services, request, service_status
     from eha.codec import decode_strict
     from eha.hops import hop_breakdown, load_tables
@@ -154,6 +157,8 @@ def run_loop(hub, endpoint: str, rig: str, compose: str, rate: float, profile: s
         common += ["--set", f"cpu_affinity=[{pin}]"]
     if rt is not None:
         common += ["--set", f"realtime_priority={rt}"]
+    if yield_after:
+        common += ["--set", "yield_after_loop_message=true"]
     sim = ["--set", "simulator:timing=realtime", "--set", f"simulator:rate_hz={rate}",
            "--set", f"simulator:seed={seed}"]
     ctrl = ["--set", f"controller:loop.velocity_window={window}"]
@@ -216,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pings", type=int, default=5000, help="ping-pong round trips per rate")
     parser.add_argument("--pin", type=int, default=None, help="pin the service processes to this CPU")
     parser.add_argument("--rt", type=int, default=None, help="run the services with this SCHED_FIFO priority")
+    parser.add_argument("--yield-after-loop-message", action="store_true",
+                        help="the services' setting yield_after_loop_message (for --pin)")
     parser.add_argument("--role", choices=("pong", "ping"), help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--prefix", help=argparse.SUPPRESS)
@@ -270,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
             for compose in args.compose:
                 with tempfile.TemporaryDirectory(prefix="eha-hops-") as tmp:
                     z = run_loop(hub, endpoint, rig, compose, rate, args.profile, window, args.seed, args.pin,
-                                 args.rt, Path(tmp))
+                                 args.rt, Path(tmp), args.yield_after_loop_message)
                 print(f"\n-- compose={compose}: {z['commands']} commands, late {100 * z['late_fraction']:.3f} % "
                       f"(stamps: {100 * z['late_by_stamps']:.3f} %), stepped without their command "
                       f"{100 * z['missed_fraction']:.3f} %, overruns {z['overruns']}, "
