@@ -64,7 +64,7 @@ class DenoiserSettings(ServiceSettings, FeedSettings):
     queue_size: int = Field(default=8192, ge=16, description="messages (blocks, or samples) Zenoh buffers "
                             "for the worker")
     # 20 ms: two blocks per wake-up; each wake-up's work costs ~4x as much as the same work back to
-    # back (cold caches), so fewer wake-ups save 2-4 points of a core. The realtime loop beside it
+    # back (cold caches), so fewer wake-ups save 2-5 points of a core. The realtime loop beside it
     # was no later than with 4 ms beyond the runs' scatter, over 17 interleaved pairs, composed or
     # not (docs/services.md, "Cost at 1 kHz").
     batch_wait_s: float = Field(default=0.02, gt=0, le=0.1,
