@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
-from eha.cli.up import OBSERVER_NICE, UP_SERVICES, process_groups, process_overrides
+from eha.cli.up import OBSERVER_NICE, UP_SERVICES, loop_core, process_groups, process_overrides
 from eha.compose import main, parse_names, service_classes
 from eha.service import _one_process_settings
 from eha.settings import ServiceSettings, known_services
@@ -30,11 +32,23 @@ def test_layouts_split_the_up_services_into_processes():
 def test_only_processes_off_the_loop_path_run_nicer():
     nicer = ["--set", f"nice={OBSERVER_NICE}"]
     fast = process_groups(list(UP_SERVICES), "fast-loop")
-    assert [process_overrides(g) for g in fast] == [[]] + [nicer] * (len(fast) - 1)
-    assert [process_overrides(g) for g in process_groups(list(UP_SERVICES), "none")] == [
+    assert [process_overrides(g, fast, 1) for g in fast] == [[]] + [nicer] * (len(fast) - 1)
+    apart = process_groups(list(UP_SERVICES), "none")
+    assert [process_overrides(g, apart) for g in apart] == [
         [] if n in ("simulator", "controller") else nicer for n in UP_SERVICES]
-    assert process_overrides(list(UP_SERVICES)) == []  # --compose all: the loop is in it
-    assert process_overrides(["io-bridge"]) == []
+    assert process_overrides(list(UP_SERVICES), [list(UP_SERVICES)], 1) == []  # --compose all
+    assert process_overrides(["io-bridge"], [["io-bridge"]], 1) == []
+
+
+def test_a_loop_split_over_two_processes_shares_one_core_and_yields():
+    one_core = ["--set", "cpu_affinity=[1]", "--set", "yield_after_loop_message=true"]
+    apart = process_groups(list(UP_SERVICES), "none")
+    assert [process_overrides(g, apart, 1) for g in apart] == [
+        one_core if n in ("simulator", "controller") else ["--set", f"nice={OBSERVER_NICE}"] for n in UP_SERVICES]
+    # Without a controller of its own process there is no split loop to place.
+    alone = [["simulator"], ["denoiser"]]
+    assert process_overrides(["simulator"], alone, 1) == []
+    assert loop_core() in (None, max(os.sched_getaffinity(0)))
 
 
 def test_names_are_joined_by_plus_once_each():
