@@ -536,10 +536,10 @@ def loop_core() -> int | None:
     return cpus[-1] if len(cpus) > 1 else None
 
 
-def process_overrides(group: list[str], groups: list[list[str]], loop_core: int | None = None) -> list[str]:
+def process_overrides(group: list[str], groups: list[list[str]], core: int | None = None) -> list[str]:
     """The ``--set`` arguments of one `eha up` process among ``groups``.
 
-    An observer-only process runs at :data:`OBSERVER_NICE`. With ``loop_core``, a simulator and a
+    An observer-only process runs at :data:`OBSERVER_NICE`. With ``core``, a simulator and a
     controller in processes of their own (``--compose none``) both run on that core and yield after
     each loop message: the sample and the command then pass by a context switch instead of waking the
     other core (docs/architecture.md, "Separate processes on one core").
@@ -547,8 +547,8 @@ def process_overrides(group: list[str], groups: list[list[str]], loop_core: int 
     if not any(n in LOOP_SERVICES for n in group):
         return ["--set", f"nice={OBSERVER_NICE}"]
     split = ["simulator"] in groups and ["controller"] in groups
-    if loop_core is not None and split and group in (["simulator"], ["controller"]):
-        return ["--set", f"cpu_affinity=[{loop_core}]", "--set", "yield_after_loop_message=true"]
+    if core is not None and split and group in (["simulator"], ["controller"]):
+        return ["--set", f"cpu_affinity=[{core}]", "--set", "yield_after_loop_message=true"]
     return []
 
 
@@ -666,11 +666,12 @@ def up(
     try:
         # A secure session authenticates as one role: under --secure every service has its own process.
         groups = process_groups(names, "none" if secure_dir else compose)
+        # Secure, every service is a client of the hub, so the loop crosses it (and its core):
+        # the one-core placement was measured only between peers.
+        core = None if secure_dir else loop_core()
         for group in groups:
-            # Secure, every service is a client of the hub, so the loop crosses it (and its core):
-            # the one-core placement was measured only between peers.
             own = ((service_overrides(secure_dir, "local", group[0]) if secure_dir else [])
-                   + process_overrides(group, groups, None if secure_dir else loop_core()))
+                   + process_overrides(group, groups, core))
             procs["+".join(group)] = _spawn(group, common + own, log_dir)
         typer.echo(f"starting {', '.join('+'.join(g) for g in groups)} (logs in {log_dir}) ...")
         deadline = time.monotonic() + start_timeout
