@@ -528,11 +528,14 @@ def process_groups(names: list[str], compose: str) -> list[list[str]]:
 
 
 def loop_core() -> int | None:
-    """The core for the loop's two processes when they run apart: this process's last allowed CPU (None: one CPU)."""
-    try:
-        cpus = sorted(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cpus = list(range(os.cpu_count() or 1))
+    """The core for the loop's two processes when they run apart: this process's last allowed CPU.
+
+    None with a single CPU, and where a process cannot be pinned (not Linux: `cpu_affinity` would only
+    log that it cannot be set, and the yield was measured only with pinning).
+    """
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    cpus = sorted(os.sched_getaffinity(0))
     return cpus[-1] if len(cpus) > 1 else None
 
 
